@@ -1,0 +1,1 @@
+"""Camera calibration loaders (Kalibr camchain, OpenCV FileStorage, OCamCalib)."""

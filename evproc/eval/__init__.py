@@ -1,0 +1,1 @@
+"""Trajectory alignment, accuracy statistics and reports."""

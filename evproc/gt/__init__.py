@@ -1,0 +1,1 @@
+"""Ground-truth readers (NMEA, CSV, ROS bags, TUM, EuRoC) and geodesy."""

@@ -1,0 +1,1 @@
+"""Streaming readers for the files event cameras write, auto-detected by content."""

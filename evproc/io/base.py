@@ -1,0 +1,91 @@
+"""The reader interface every event-file format implements (zarr v3 ``abc/store.py`` style).
+
+A reader streams a file in bounded memory as ``(Events, Triggers)`` chunks. Capability flags
+tell callers what a format can carry; ``tests/io/conformance.py`` holds the one conformance
+test class that every format's reader test subclasses.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar, Literal
+
+from evproc.events import Events, Triggers
+
+OnCorrupt = Literal["error", "skip"]
+
+
+@dataclass(frozen=True)
+class ReaderSettings:
+    """How a reader streams and what it does with data it cannot decode."""
+
+    chunk_bytes: int = 64 * 1024 * 1024
+    """Bytes of the source read per step (bounds memory), B."""
+    on_corrupt: OnCorrupt = "error"
+    """'error': raise DecodeError naming file and byte offset; 'skip': skip and count."""
+
+
+@dataclass
+class ReaderStats:
+    """What a reader met while decoding; filled as chunks are read."""
+
+    skipped_words: int = 0
+    """Words/records skipped as corrupt (only with on_corrupt='skip')."""
+    skipped_events: int = 0
+    """Decoded events dropped because they were invalid (e.g. outside the geometry)."""
+    notes: list[str] = field(default_factory=list)
+    """Human-readable notes on what was skipped and where (first few)."""
+
+
+class EventReader(abc.ABC):
+    """Streams one event file. Subclasses set the class flags and implement the methods."""
+
+    format_name: ClassVar[str]
+    """Short name stored in the store attributes, e.g. 'evt3', 'evt2', 'dat', 'hdf5-dsec'."""
+    supports_triggers: ClassVar[bool] = False
+    """Whether the format can carry external trigger events."""
+    supports_header: ClassVar[bool] = False
+    """Whether the format has a key/value header (``% key value`` lines)."""
+    supports_geometry: ClassVar[bool] = False
+    """Whether the file states the sensor width and height."""
+
+    def __init__(self, path: str | Path, settings: ReaderSettings | None = None) -> None:
+        self.path = Path(path)
+        self.settings = settings or ReaderSettings()
+        self.stats = ReaderStats()
+
+    @classmethod
+    @abc.abstractmethod
+    def sniff(cls, path: Path, head: bytes) -> bool:
+        """True if ``head`` (the first bytes of the file, up to 64 KiB) is this format."""
+
+    @property
+    @abc.abstractmethod
+    def width(self) -> int | None:
+        """Sensor width, px, if the file states it."""
+
+    @property
+    @abc.abstractmethod
+    def height(self) -> int | None:
+        """Sensor height, px, if the file states it."""
+
+    @property
+    def header(self) -> dict[str, str]:
+        """The file's header as key/value pairs (empty if the format has none)."""
+        return {}
+
+    @abc.abstractmethod
+    def chunks(self) -> Iterator[tuple[Events, Triggers]]:
+        """Yield decoded chunks in file order; ``t`` is non-decreasing across chunks."""
+
+    def close(self) -> None:
+        """Release file handles."""
+
+    def __enter__(self) -> "EventReader":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

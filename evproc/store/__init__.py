@@ -1,0 +1,1 @@
+"""The chunked zarr v3 event store (see docs/store.md)."""
