@@ -1,0 +1,312 @@
+"""EVT 3.0 decode and decode+store throughput, next to expelliarmus and evlib on the same file.
+
+Generates (once, cached in bench/_data/) an LED-like EVT 3.0 recording with our Evt3Writer: a few
+LEDs blinking at kHz rates, each edge firing a disc of pixels row by row, so many events share a
+timestamp and x-runs become VECT_12/VECT_8 words; plus sparse background noise; long enough to
+cross the 24-bit time wrap. Then, each in its own child process (so peak RSS is per measurement,
+read with os.wait4): our decoder in-process with the page cache warm and cold, expelliarmus and
+evlib the same way, and `evproc ingest` as a whole process. Prints a table and ratios.
+
+Usage: python bench/ingest.py [--events N] [--no-evlib] [--no-cold] [--repeats R]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+DATA_DIR = Path(__file__).resolve().parent / "_data"
+
+
+@dataclass(frozen=True)
+class SceneSettings:
+    """The synthetic LED scene."""
+
+    width: int = 1280
+    """Sensor width, px (EVK4 / IMX636)."""
+    height: int = 720
+    """Sensor height, px."""
+    n_leds: int = 6
+    """Blinking LEDs in view."""
+    freq_hz: tuple[float, ...] = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
+    """Blink frequency per LED, Hz (each period has an ON and an OFF edge)."""
+    radius_px: int = 7
+    """Radius of the pixel disc an LED edge fires, px."""
+    fire_prob: float = 0.9
+    """Probability that a disc pixel fires on an edge."""
+    row_step_us: int = 1
+    """Readout delay between consecutive rows of a disc, us."""
+    noise_ev_s: float = 300_000.0
+    """Background noise event rate, events/s."""
+    window_us: int = 250_000
+    """Time generated (and written) per batch, us."""
+
+
+def _disc(radius_px: int) -> tuple[np.ndarray, np.ndarray]:
+    dy, dx = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
+    inside = dx**2 + dy**2 <= radius_px**2
+    return dy[inside], dx[inside]
+
+
+def _window_events(rng, scene: SceneSettings, t0_us: int, t1_us: int, centres, phases):
+    """Events of LED edges in [t0, t1) (possibly spilling past t1) and noise in [t0, t1)."""
+    dy, dx = _disc(scene.radius_px)
+    parts = []
+    for led in range(scene.n_leds):
+        half_us = 0.5e6 / scene.freq_hz[led]
+        k0 = int(np.ceil((t0_us - phases[led]) / half_us))
+        k1 = int(np.ceil((t1_us - phases[led]) / half_us))
+        k = np.arange(max(k0, 0), max(k1, 0))
+        if k.size == 0:
+            continue
+        edge_t = (phases[led] + k * half_us).astype(np.int64)
+        # The UAV moves: the LED image drifts slowly across the sensor.
+        cx = centres[led, 0] + 80 * np.sin(2 * np.pi * edge_t / 7e6 + led)
+        cy = centres[led, 1] + 40 * np.cos(2 * np.pi * edge_t / 5e6 + led)
+        row_jitter = rng.integers(0, 3, (k.size, 2 * scene.radius_px + 1))
+        t = edge_t[:, None] + (dy[None, :] + scene.radius_px) * scene.row_step_us
+        t = t + np.take_along_axis(row_jitter, np.broadcast_to(dy + scene.radius_px, t.shape), axis=1)
+        x = np.rint(cx)[:, None].astype(np.int64) + dx[None, :]
+        y = np.rint(cy)[:, None].astype(np.int64) + dy[None, :]
+        p = np.broadcast_to((k % 2 == 0)[:, None], t.shape)
+        keep = (rng.random(t.shape) < scene.fire_prob) & (x >= 0) & (x < scene.width) & (y >= 0) & (y < scene.height)
+        parts.append((t[keep], x[keep], y[keep], p[keep]))
+    n_noise = rng.poisson(scene.noise_ev_s * (t1_us - t0_us) * 1e-6)
+    parts.append((
+        rng.integers(t0_us, t1_us, n_noise),
+        rng.integers(0, scene.width, n_noise),
+        rng.integers(0, scene.height, n_noise),
+        rng.integers(0, 2, n_noise).astype(bool),
+    ))
+    t, x, y, p = (np.concatenate([part[i] for part in parts]) for i in range(4))
+    order = np.argsort(t, kind="stable")
+    return t[order], x[order], y[order], p[order]
+
+
+def generate(path: Path, n_events: int, seed: int, scene: SceneSettings) -> None:
+    """Write an LED-like EVT 3.0 file of ``n_events`` events with our writer, in bounded memory."""
+    from evproc.events import Events
+    from evproc.io.evt3_writer import Evt3Writer
+
+    rng = np.random.default_rng(seed)
+    margin = 100 + scene.radius_px
+    centres = rng.integers([margin, margin], [scene.width - margin, scene.height - margin], (scene.n_leds, 2))
+    phases = rng.uniform(0, 250, scene.n_leds)
+    tmp = path.with_suffix(".partial")
+    written = 0
+    t0 = 1_000_000
+    carry = (np.empty(0, np.int64),) * 4
+    with Evt3Writer(tmp, width=scene.width, height=scene.height, header={"serial_number": "bench"}) as writer:
+        while written < n_events:
+            t1 = t0 + scene.window_us
+            new = _window_events(rng, scene, t0, t1, centres, phases)
+            t, x, y, p = (np.concatenate([c, n]) for c, n in zip(carry, new))
+            order = np.argsort(t, kind="stable")
+            t, x, y, p = t[order], x[order], y[order], p[order]
+            now = int(np.searchsorted(t, t1))  # edges spill past t1: keep them for the next window
+            now = min(now, n_events - written)
+            carry = (t[now:], x[now:], y[now:], p[now:])
+            # No EXT_TRIGGER words: expelliarmus rejects them ("event type not recognised: 0xa").
+            writer.write(Events.from_arrays(t[:now], x[:now], y[:now], p[:now]))
+            written += now
+            t0 = t1
+    tmp.rename(path)
+
+
+# -- measurements, each in a child process -----------------------------------------------------------
+
+
+def _decode_ours(path: str) -> dict:
+    from evproc.io.evt3 import Evt3Reader
+
+    # Load the cached numba kernel before timing, on a tiny file.
+    warm = Path(tempfile.mkdtemp()) / "warm.raw"
+    from evproc.events import Events
+    from evproc.io.evt3_writer import Evt3Writer
+
+    with Evt3Writer(warm, width=64, height=64) as w:
+        w.write(Events.from_arrays([1, 2], [1, 2], [1, 2], [0, 1]))
+    with Evt3Reader(warm) as r:
+        for _ in r.chunks():
+            pass
+    shutil.rmtree(warm.parent)
+    n = 0
+    t_last = -1
+    start, cpu = time.perf_counter(), time.process_time()
+    with Evt3Reader(path) as reader:
+        for events, _ in reader.chunks():
+            n += len(events)
+            if len(events):
+                t_last = int(events.t[-1])
+    return {"events": n, "seconds": time.perf_counter() - start, "cpu_s": time.process_time() - cpu,
+            "t_last_us": t_last}
+
+
+def _decode_expelliarmus(path: str) -> dict:
+    from expelliarmus import Wizard
+
+    wizard = Wizard(encoding="evt3", fpath=path, chunk_size=1 << 22)
+    n = 0
+    t_last = -1
+    start, cpu = time.perf_counter(), time.process_time()
+    for arr in wizard.read_chunk():
+        n += len(arr)
+        if len(arr):
+            t_last = int(arr["t"][-1])
+    return {"events": n, "seconds": time.perf_counter() - start, "cpu_s": time.process_time() - cpu,
+            "t_last_us": t_last}
+
+
+def _decode_evlib(path: str) -> dict:
+    import evlib
+
+    start, cpu = time.perf_counter(), time.process_time()
+    frame = evlib.load_events(path).collect()
+    seconds, cpu_s = time.perf_counter() - start, time.process_time() - cpu
+    return {"events": frame.height, "seconds": seconds, "cpu_s": cpu_s, "t_last_us": int(frame["t"].cast(int)[-1])}
+
+
+def _ingest(path: str) -> dict:
+    """`evproc ingest` as a whole process, spawned from this small worker so that the peak RSS
+    its wait4 record reports is the ingest's own (a child inherits its parent's high-water mark)."""
+    exe = shutil.which("evproc") or "evproc"
+    store = DATA_DIR / "bench_ingest.zarr"
+    _, wall, rss_kib, status, cpu_s = run_child([exe, "ingest", path, "-o", str(store), "--overwrite"])
+    shutil.rmtree(store, ignore_errors=True)
+    if status:
+        raise SystemExit(f"evproc ingest failed with exit {status}")
+    return {"events": -1, "seconds": wall, "cpu_s": cpu_s, "t_last_us": -1, "peak_rss_mib": rss_kib / 1024}
+
+
+def _peak_rss_mib() -> float:
+    """This process's peak resident memory (VmHWM), MiB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+WORKERS = {"ours": _decode_ours, "expelliarmus": _decode_expelliarmus, "evlib": _decode_evlib, "ingest": _ingest}
+
+
+def drop_cache(path: Path) -> str:
+    """Evict ``path`` from the page cache: drop_caches if permitted, else fadvise(DONTNEED)."""
+    os.sync()
+    try:
+        Path("/proc/sys/vm/drop_caches").write_text("3\n")
+        return "drop_caches"
+    except OSError:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)
+        return "fadvise"
+
+
+def run_child(argv: list[str]) -> tuple[str, float, int, int, float]:
+    """Run ``argv``; (stdout, wall s, peak RSS of it and its waited-for children in KiB, exit code, CPU s).
+
+    The peak includes the high-water mark the child inherited from this process at fork."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        start = time.perf_counter()
+        proc = subprocess.Popen(argv, stdout=out, stderr=err, text=True)
+        # os.wait4 (not Popen.wait) returns this child's own rusage: its peak RSS, not the session's.
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        if proc.returncode:
+            sys.stderr.write(err.read()[-2000:])
+        return out.read(), wall, usage.ru_maxrss, proc.returncode, usage.ru_utime + usage.ru_stime
+
+
+def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
+    how = drop_cache(path) if cold else "warm"
+    out, _, _, status, _ = run_child([sys.executable, __file__, "--worker", kind, str(path)])
+    name = "evproc ingest" if kind == "ingest" else kind
+    if status:
+        return {"name": name, "cache": how, "error": f"exit {status}"}
+    result = json.loads(out.strip().splitlines()[-1])
+    if result["events"] < 0:
+        result["events"] = n_events
+    result.update(name=name, cache=how)
+    return result
+
+
+def ingest_available() -> bool:
+    exe = shutil.which("evproc")
+    return bool(exe) and subprocess.run([exe, "ingest", "--help"], capture_output=True).returncode == 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--events", type=int, default=100_000_000, help="events in the recording (default 100 M)")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=2, help="warm runs per decoder (best is kept)")
+    parser.add_argument("--no-evlib", action="store_true", help="skip evlib (about 2 M events/s: slow)")
+    parser.add_argument("--no-cold", action="store_true", help="skip the cold-cache runs")
+    parser.add_argument("--worker", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        result = WORKERS[args.worker[0]](args.worker[1])
+        result.setdefault("peak_rss_mib", _peak_rss_mib())
+        print(json.dumps(result))
+        return 0
+    DATA_DIR.mkdir(exist_ok=True)
+    path = DATA_DIR / f"led_evt3_{args.events}_s{args.seed}.raw"
+    if not path.exists():
+        start = time.perf_counter()
+        generate(path, args.events, args.seed, SceneSettings())
+        print(f"generated {path.name} in {time.perf_counter() - start:.1f} s")
+    size_mib = path.stat().st_size / 2**20
+    print(f"file: {path} ({size_mib:.0f} MiB, {args.events / 1e6:.0f} M events, "
+          f"{path.stat().st_size / args.events:.2f} B/event), CPUs: {os.cpu_count()}")
+    rows = []
+    kinds = ["ours", "expelliarmus"] + ([] if args.no_evlib else ["evlib"])
+    for kind in kinds:
+        repeats = 1 if kind == "evlib" else args.repeats
+        warm = [measure(kind, path, False, args.events) for _ in range(repeats)]
+        rows.append(min(warm, key=lambda r: r.get("seconds", np.inf)))
+        if not args.no_cold and kind != "evlib":
+            rows.append(measure(kind, path, True, args.events))
+    if ingest_available():
+        rows.append(measure("ingest", path, False, args.events))
+        if not args.no_cold:
+            rows.append(measure("ingest", path, True, args.events))
+    else:
+        rows.append({"name": "evproc ingest", "cache": "-", "error": "`evproc ingest` is not available yet"})
+    ours_warm = rows[0]["events"] / rows[0]["seconds"]
+    print(f"\n{'decoder':<15} {'cache':<12} {'M events':>9} {'wall s':>8} {'M ev/s':>8} {'CPU s':>7} "
+          f"{'M ev/CPU-s':>10} {'peak MiB':>9} {'ours/this':>9}  t_last_us")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['name']:<15} {r['cache']:<12} {r['error']}")
+            continue
+        rate = r["events"] / r["seconds"]
+        if rate == 0:
+            print(f"{r['name']:<15} {r['cache']:<12} decoded no events")
+            continue
+        print(f"{r['name']:<15} {r['cache']:<12} {r['events'] / 1e6:9.1f} {r['seconds']:8.2f} {rate / 1e6:8.1f} "
+              f"{r['cpu_s']:7.2f} {r['events'] / r['cpu_s'] / 1e6:10.1f} {r['peak_rss_mib']:9.0f} "
+              f"{ours_warm / rate:9.2f}  {r['t_last_us']}")
+    print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall-clock rates are shared-machine "
+          "rates; 'M ev/CPU-s' divides by the process's own CPU time (ingest: all its threads).")
+    print("t_last_us differs where a decoder mis-times EVT 3.0: expelliarmus adds 4096 us per TIME_LOW "
+          "decrease, evlib does not count 24-bit wraps (see tests/io/test_evt3.py).")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

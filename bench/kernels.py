@@ -1,0 +1,174 @@
+"""Events/s through counting + band-pass + labelling + statistics on a synthetic LED chunk.
+
+Synthetic blinking LED blobs (UVDAR-like 1-4 kHz, bursts of events per edge) on a 1280x720 sensor
+with uniform background noise. The JAX stage (one jitted call) is timed against a numpy/scipy
+reference measured in the same run (np.bincount per window, the same band, scipy.ndimage.label,
+scipy.ndimage statistics), and the components found are compared. A second table times labelling
+per dense frame against scipy.ndimage.label. Run: ``python bench/kernels.py [--duration-ms 200]``;
+JAX_PLATFORMS=cuda runs the JAX side on a GPU (see bench/gpu.sh).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.ndimage as ndi
+
+from evproc.kernels._static import pad_events
+from evproc.kernels.bandpass import BandpassSettings, band_pass
+from evproc.kernels.components import LabelSettings, compact_pixels, component_stats, label_mask, label_pixels
+from evproc.kernels.counting import CountSettings, count_windows
+
+
+def synthetic_chunk(rng, *, width, height, duration_us, n_leds, radius_px, noise_hz_per_px, fire_prob, burst):
+    """Time-sorted (t, x, y, p) of blinking disks plus uniform noise; int64 us / int32 px."""
+    freqs = np.array([4000.0, 2000.0, 1333.3, 1000.0])
+    parts = []
+    for k in range(n_leds):
+        cx, cy = rng.uniform(radius_px + 2, width - radius_px - 2), rng.uniform(radius_px + 2, height - radius_px - 2)
+        yy, xx = np.mgrid[-radius_px:radius_px + 1, -radius_px:radius_px + 1]
+        disk = xx**2 + yy**2 <= radius_px**2
+        px, py = (xx[disk] + int(cx)), (yy[disk] + int(cy))
+        period = 1e6 / freqs[k % freqs.size]
+        edges = rng.uniform(0, period) + np.arange(0, duration_us / period) * period
+        edge_t = np.concatenate([edges, edges + period / 2])
+        edge_p = np.concatenate([np.ones(edges.size), np.zeros(edges.size)]).astype(np.int32)
+        # Every (edge, pixel, burst slot) fires with fire_prob: Lambertian falloff is not modelled.
+        e, q, _ = np.meshgrid(np.arange(edge_t.size), np.arange(px.size), np.arange(burst), indexing="ij")
+        fire = rng.random(e.shape) < fire_prob
+        e, q = e[fire], q[fire]
+        t = edge_t[e] + rng.exponential(min(30.0, period / 8), e.size)
+        parts.append((t, px[q], py[q], edge_p[e]))
+    n_noise = rng.poisson(noise_hz_per_px * width * height * duration_us * 1e-6)
+    parts.append((rng.uniform(0, duration_us, n_noise), rng.integers(0, width, n_noise),
+                  rng.integers(0, height, n_noise), rng.integers(0, 2, n_noise)))
+    t, x, y, p = (np.concatenate([part[i] for part in parts]) for i in range(4))
+    keep = (t >= 0) & (t < duration_us)
+    order = np.argsort(t[keep], kind="stable")
+    return (t[keep][order].astype(np.int64), x[keep][order].astype(np.int32), y[keep][order].astype(np.int32),
+            p[keep][order].astype(np.int32))
+
+
+def timed(fn, repeat):
+    """Best wall time of ``repeat`` calls, s, after one warm-up (compilation) call."""
+    out = jax.block_until_ready(fn())
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def make_stage(cs: CountSettings, bp: BandpassSettings, ls: LabelSettings, label_px: int):
+    @jax.jit
+    def stage(chunk):
+        counts = count_windows(chunk, cs)
+        mask = band_pass(counts.both, cs.window_us, bp)
+        ids, src, too_many = compact_pixels(jnp.broadcast_to(counts.pixel_ids, mask.shape), mask, label_px,
+                                            cs.width * cs.height)
+        res = label_pixels(ids, ids < cs.width * cs.height, cs.width, cs.height, ls)
+        padded = jnp.concatenate([counts.both, jnp.zeros_like(counts.both[:, :1])], axis=1)
+        weights = jnp.take_along_axis(padded, src, axis=1)
+        stats = component_stats(ids, res.labels, weights, cs.width, cs.height, ls.max_components)
+        return stats, res.n_components, counts.overflow | too_many.any() | res.overflow.any()
+
+    return stage
+
+
+def reference(t, x, y, cs: CountSettings, bp: BandpassSettings):
+    """numpy/scipy: per-window bincount, band, 8-connected label, area / event sum / centroid / bbox."""
+    n_comp, areas, masks = [], [], []
+    pix = y.astype(np.int64) * cs.width + x
+    lo, hi = (2 * f * cs.window_us * 1e-6 for f in (bp.f_lo_hz, bp.f_hi_hz))
+    for k in range(cs.n_windows):
+        i0, i1 = np.searchsorted(t, [k * cs.step_us, k * cs.step_us + cs.window_us])
+        counts = np.bincount(pix[i0:i1], minlength=cs.width * cs.height).reshape(cs.height, cs.width)
+        mask = (counts > 0) & (counts >= lo) & (counts <= hi)
+        lab, n = ndi.label(mask, structure=np.ones((3, 3)))
+        index = np.arange(1, n + 1)
+        area = ndi.sum_labels(np.ones_like(counts), lab, index)
+        ndi.sum_labels(counts, lab, index)
+        ndi.center_of_mass(mask, lab, index)
+        ndi.find_objects(lab)
+        n_comp.append(n)
+        areas.append(np.sort(area.astype(np.int64)))
+        masks.append(mask)
+    return n_comp, areas, np.stack(masks)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--width", type=int, default=1280)
+    ap.add_argument("--height", type=int, default=720)
+    ap.add_argument("--duration-ms", type=float, default=200.0, help="chunk length, ms")
+    ap.add_argument("--window-ms", type=float, default=20.0, help="window and step, ms")
+    ap.add_argument("--leds", type=int, default=8)
+    ap.add_argument("--radius-px", type=int, default=6)
+    ap.add_argument("--noise-hz-per-px", type=float, default=1.0)
+    ap.add_argument("--fire-prob", type=float, default=0.25)
+    ap.add_argument("--burst", type=int, default=2)
+    ap.add_argument("--max-pixels", type=int, default=262_144, help="active-pixel capacity per chunk")
+    ap.add_argument("--label-pixels", type=int, default=2048, help="band-passed pixel capacity per window")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+
+    rng = np.random.default_rng(a.seed)
+    window_us = int(a.window_ms * 1000)
+    duration_us = int(a.duration_ms * 1000)
+    t, x, y, p = synthetic_chunk(rng, width=a.width, height=a.height, duration_us=duration_us, n_leds=a.leds,
+                                 radius_px=a.radius_px, noise_hz_per_px=a.noise_hz_per_px,
+                                 fire_prob=a.fire_prob, burst=a.burst)
+    n = t.size
+    cs = CountSettings(a.width, a.height, window_us=window_us, step_us=window_us,
+                       n_windows=max(1, duration_us // window_us), max_pixels=a.max_pixels)
+    bp = BandpassSettings(f_lo_hz=500.0, f_hi_hz=6000.0)
+    ls = LabelSettings(connectivity=8, max_components=64)
+    chunk = jax.device_put(pad_events(t, x, y, p))
+    stage = make_stage(cs, bp, ls, a.label_pixels)
+
+    print(f"device {jax.devices()[0].platform}:{jax.devices()[0].device_kind}  events {n:,}  padded "
+          f"{chunk.size:,}  sensor {a.width}x{a.height}  windows {cs.n_windows} x {window_us} us")
+    t_jax, (stats, n_comp, overflow) = timed(lambda: stage(chunk), a.repeat)
+    t_ref = np.inf
+    for _ in range(max(1, min(a.repeat, 2))):
+        t0 = time.perf_counter()
+        ref_n, ref_areas, masks = reference(t, x, y, cs, bp)
+        t_ref = min(t_ref, time.perf_counter() - t0)
+    n_comp = np.asarray(n_comp)
+    area = np.asarray(stats.area_px)
+    agree = all(int(n_comp[k]) == ref_n[k] and np.array_equal(np.sort(area[k][area[k] > 0]), ref_areas[k])
+                for k in range(cs.n_windows))
+    print(f"{'stage':<34}{'jax s':>10}{'ref s':>10}{'jax Mev/s':>12}{'ref Mev/s':>12}{'speed-up':>10}")
+    print(f"{'count+bandpass+label+stats':<34}{t_jax:>10.4f}{t_ref:>10.4f}{n / t_jax / 1e6:>12.1f}"
+          f"{n / t_ref / 1e6:>12.1f}{t_ref / t_jax:>10.2f}")
+    print(f"components per window {n_comp.tolist()}  agree with scipy: {agree}  overflow: {bool(overflow)}")
+
+    # Labelling per dense frame (the band-passed masks) against scipy.ndimage.label.
+    dense = jnp.asarray(masks)
+    cap = int(max(64, masks.reshape(cs.n_windows, -1).sum(1).max()))
+    cap = 1 << (cap - 1).bit_length()
+    t_lab, (labels, res) = timed(lambda: label_mask(dense, ls, max_pixels=cap), a.repeat)
+    t0 = time.perf_counter()
+    ref_labels = [ndi.label(m, structure=np.ones((3, 3)))[0] for m in masks]
+    t_sci = time.perf_counter() - t0
+    same = all(np.array_equal(np.asarray(labels[k]), ref_labels[k]) for k in range(cs.n_windows))
+    per = 1e3 / cs.n_windows
+    print(f"{'label per frame (dense in/out)':<34}{t_lab * per:>9.3f}m{t_sci * per:>9.3f}m"
+          f"{'':>24}{t_sci / t_lab:>10.2f}   identical labels: {same}")
+    ids = jnp.asarray(np.flatnonzero(masks[0]).astype(np.int32))
+    sparse_ids = jnp.full(cap, a.width * a.height, jnp.int32).at[: ids.size].set(ids)
+    t_sp, _ = timed(lambda: label_pixels(sparse_ids, sparse_ids < a.width * a.height, a.width, a.height, ls),
+                    a.repeat)
+    print(f"{'label per frame (sparse ids)':<34}{t_sp * 1e3:>9.3f}m{t_sci * per:>9.3f}m"
+          f"{'':>24}{t_sci * per / 1e3 / t_sp:>10.2f}")
+    print("(m = milliseconds per frame; speed-up = reference time / jax time, same run)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,49 @@
+"""``evproc ingest SRC [SRC ...] -o STORE.zarr``: decode recordings into a chunked zarr event store."""
+
+from __future__ import annotations
+
+import argparse
+
+from evproc.errors import ConfigError
+
+COMMAND = "ingest"
+HELP = "decode one or more recordings (any supported format) into a zarr event store"
+ORDER = 10
+
+
+def _geometry(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}") from None
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sources", nargs="+", metavar="SRC", help="recordings, concatenated in time order")
+    parser.add_argument("-o", "--output", required=True, metavar="STORE.zarr", help="store to write")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    parser.add_argument("--on-corrupt", choices=("error", "skip"), default="error",
+                        help="stop at the first corrupt word/line (default) or skip and count it")
+    parser.add_argument("--chunk-events", type=int, default=None, metavar="N",
+                        help="events per zarr chunk (default: StoreSettings.chunk_events)")
+    parser.add_argument("--geometry", type=_geometry, default=None, metavar="WxH",
+                        help="sensor size for formats that do not state it (text, npy, DSEC HDF5)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from evproc.ingest import ingest
+    from evproc.store import StoreSettings
+
+    if args.chunk_events is not None and args.chunk_events < 1:
+        raise ConfigError(f"--chunk-events must be >= 1, got {args.chunk_events}")
+    settings = StoreSettings(chunk_events=args.chunk_events) if args.chunk_events else None
+    result = ingest([Path(s) for s in args.sources], Path(args.output), overwrite=args.overwrite,
+                    on_corrupt=args.on_corrupt, progress=not args.no_progress, store_settings=settings,
+                    geometry=args.geometry)
+    print(f"{result.path}: {result.events:,} events, {result.triggers:,} triggers, {result.skipped:,} skipped, "
+          f"{result.seconds:.2f} s ({result.rate / 1e6:.1f} M events/s)")
+    return 0

@@ -1,0 +1,158 @@
+"""Ingest recordings into an event store: detect each source, check it, concatenate in time order.
+
+The store is written into a hidden sibling directory and renamed into place only once
+``complete: true`` is on disk, so an interrupted ingest never leaves a complete-looking store
+at the output path (and never touches an existing one unless ``overwrite``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from evproc.errors import DecodeError, StoreError
+from evproc.events import Events
+from evproc.io.base import EventReader, OnCorrupt, ReaderSettings
+from evproc.io.detect import open_reader
+from evproc.store import StoreSettings, StoreWriter
+
+MAX_NOTES = 20
+"""Skip notes kept in the store attributes."""
+PEEK_BYTES = 64 * 1024
+"""Bytes read to find a source's first event time, B."""
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """What one ingest wrote."""
+
+    path: Path
+    """The complete store."""
+    events: int
+    """Events written."""
+    triggers: int
+    """External triggers written."""
+    skipped: int
+    """Corrupt words/records plus invalid events skipped (on_corrupt='skip')."""
+    seconds: float
+    """Wall time, s."""
+    rate: float
+    """Events written per second of wall time, events/s."""
+
+
+def _geometry(readers: Sequence[EventReader], geometry: tuple[int, int] | None) -> tuple[int, int]:
+    stated = {(r.path, (r.width, r.height)) for r in readers if r.width is not None and r.height is not None}
+    sizes = {wh for _, wh in stated}
+    if geometry is not None:
+        for path, wh in stated:
+            if wh != tuple(geometry):
+                raise DecodeError(f"{path}: file states {wh[0]}x{wh[1]} px, but {geometry[0]}x{geometry[1]} was given")
+        return int(geometry[0]), int(geometry[1])
+    if len(sizes) > 1:
+        raise DecodeError("sources disagree on sensor geometry: "
+                          + ", ".join(f"{p.name} {w}x{h}" for p, (w, h) in sorted(stated)))
+    if not sizes:
+        raise DecodeError(f"{readers[0].path}: the file does not state the sensor geometry; pass geometry=(W, H) "
+                          "(--geometry WxH)")
+    return sizes.pop()
+
+
+def _valid(reader: EventReader, events: Events, width: int, height: int, index0: int) -> Events:
+    outside = (events.x >= width) | (events.y >= height)
+    if not outside.any():
+        return events
+    k = int(np.flatnonzero(outside)[0])
+    msg = (f"{reader.path}: event {index0 + k} at x={int(events.x[k])}, y={int(events.y[k])} is outside "
+           f"the {width}x{height} px sensor")
+    if reader.settings.on_corrupt == "error":
+        raise DecodeError(msg)
+    reader.stats.skipped_events += int(outside.sum())
+    if len(reader.stats.notes) < MAX_NOTES:
+        reader.stats.notes.append(msg)
+    return events.take(~outside)
+
+
+def _replace(tmp: Path, out: Path, overwrite: bool) -> None:
+    if out.exists():
+        if not overwrite:
+            raise StoreError(f"{out}: already exists (use --overwrite to replace it)")
+        if not (out.is_dir() and (out / "zarr.json").is_file()):
+            raise StoreError(f"{out}: exists and is not a zarr store; refusing to delete it")
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+
+
+def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrupt: OnCorrupt = "error",
+           progress: bool = True, store_settings: StoreSettings | None = None,
+           geometry: tuple[int, int] | None = None) -> IngestResult:
+    """Decode ``sources`` (any supported format, by content) into one store at ``out``."""
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    out = Path(out)
+    if not sources:
+        raise DecodeError("no source files given")
+    if out.exists() and not overwrite:
+        raise StoreError(f"{out}: already exists (use --overwrite to replace it)")
+    if on_corrupt not in ("error", "skip"):
+        raise DecodeError(f"on_corrupt must be 'error' or 'skip', got {on_corrupt!r}")
+    settings = ReaderSettings(on_corrupt=on_corrupt)
+    readers: list[EventReader] = []
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    try:
+        readers.extend(open_reader(Path(s), settings) for s in sources)
+        width, height = _geometry(readers, geometry)
+        # Sources go in order of their first event, found by a small separate read of each.
+        order = sorted(range(len(readers)), key=lambda i: _first_t(readers[i].path, on_corrupt))
+        streams = [readers[i] for i in order]
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        head = streams[0]  # the earliest source's header describes the store
+        with StoreWriter.create(
+            tmp, width=width, height=height, source_name=",".join(Path(s).name for s in sources),
+            source_format=",".join(sorted({r.format_name for r in readers})), header=head.header,
+            settings=store_settings,
+        ) as writer, tqdm(unit="ev", unit_scale=True, file=sys.stderr, disable=not progress, desc=out.name) as bar:
+            per_source = [_write_source(writer, reader, width, height, bar) for reader in streams]
+            skipped = sum(src["skipped"] for src in per_source)
+            notes = [n for r in readers for n in r.stats.notes][:MAX_NOTES]
+            writer.finalize({"skipped": skipped, "skip_notes": notes, "sources": per_source})
+        _replace(tmp, out, overwrite)
+    finally:
+        for r in readers:
+            r.close()
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    seconds = time.perf_counter() - start
+    return IngestResult(out, writer.n_events, writer.n_triggers, skipped, seconds, writer.n_events / max(seconds, 1e-9))
+
+
+def _first_t(path: Path, on_corrupt: OnCorrupt) -> int:
+    """Time of the first event of ``path`` (-1 if it has none), reading as little as possible."""
+    with open_reader(path, ReaderSettings(chunk_bytes=PEEK_BYTES, on_corrupt=on_corrupt)) as reader:
+        for events, _ in reader.chunks():
+            if len(events):
+                return int(events.t[0])
+    return -1
+
+
+def _write_source(writer: StoreWriter, reader: EventReader, width: int, height: int, bar) -> dict:
+    """Append one source's chunks (checked against the geometry and the previous source's end)."""
+    n0, t_before = writer.n_events, writer.t_last_us
+    for events, triggers in reader.chunks():
+        events = _valid(reader, events, width, height, writer.n_events - n0)
+        if writer.n_events == n0 and len(events) and t_before is not None and events.t[0] < t_before:
+            raise DecodeError(f"{reader.path}: starts at t={int(events.t[0])} us, before the previous source "
+                              f"ends (t={t_before} us): sources overlap in time")
+        writer.append(events)
+        writer.append_triggers(triggers)
+        bar.update(len(events))
+    return {"name": reader.path.name, "format": reader.format_name, "header": reader.header,
+            "n_events": writer.n_events - n0, "skipped": reader.stats.skipped_words + reader.stats.skipped_events}

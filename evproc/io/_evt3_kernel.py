@@ -1,0 +1,215 @@
+"""The compiled EVT 3.0 word loop (numba), resumable, with every piece of decoder state carried.
+
+Decoding follows the Prophesee "EVT 3.0 Format" documentation. Choices where a decoder has to
+decide (documented in ``evproc.io.evt3``):
+- Time is ``(wraps << 24) | (time_high << 12) | time_low``. TIME_LOW is combined with the CURRENT
+  TIME_HIGH. A TIME_HIGH that advances sets TIME_LOW to 0 (the new 4096 us period starts at its
+  beginning: the sensor emits TIME_HIGH when bit 12 of its counter ticks, and Metavision does the
+  same); a repeated, equal TIME_HIGH changes nothing.
+- A TIME_HIGH lower than the current one by >= 2048 (half the 12-bit range) is a 24-bit wrap;
+  a smaller drop, or a TIME_LOW below the current one, is time going backwards: corruption.
+- Nothing has a time before the first TIME_HIGH (Metavision waits for one too): events and
+  triggers before it are dropped and counted; so are events before the first EVT_ADDR_Y and
+  vector words before the first VECT_BASE_X.
+- VECT_12/VECT_8 advance the vector base x by 12/8 whether or not their bits are set.
+- OTHERS (0xE), CONTINUED_4 (0x7) and CONTINUED_12 (0xF) words (IMU and other extensions) are
+  skipped; types 0x1, 0x9, 0xB, 0xC, 0xD are not defined and are corruption.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# Slots of the carried state vector (int64).
+S_WRAPS, S_HIGH, S_LOW, S_Y, S_BASE_X, S_POL, S_HAVE_TIME, S_HAVE_Y, S_HAVE_BASE = range(9)
+STATE_SIZE = 9
+
+# Counter slots: words skipped as corrupt, events dropped, first skipped word index in this call.
+C_SKIPPED_WORDS, C_DROPPED_EVENTS, C_FIRST_SKIP = range(3)
+
+ERR_NONE, ERR_UNKNOWN_TYPE, ERR_TIME_BACKWARDS, ERR_X_OUTSIDE, ERR_Y_OUTSIDE = range(5)
+
+VECTOR_MAX_EVENTS = 12
+"""Most events one word can produce (VECT_12)."""
+
+
+def new_state() -> np.ndarray:
+    """The decoder state at the start of a stream: no time, no row, no vector base yet."""
+    return np.zeros(STATE_SIZE, dtype=np.int64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _skip(counters, pos):
+    counters[C_SKIPPED_WORDS] += 1
+    if counters[C_FIRST_SKIP] < 0:
+        counters[C_FIRST_SKIP] = pos
+
+
+@njit(cache=True, nogil=True)
+def _vector_checked(mask, span, base, y, pol, t, ready, width, height, skip, ev_t, ev_x, ev_y, ev_p, n, counters):
+    """The vector path with checks: no time/row/base yet (drop), or pixels outside the geometry."""
+    for b in range(span):
+        if not (mask >> b) & 1:
+            continue
+        if not ready:
+            counters[C_DROPPED_EVENTS] += 1
+        elif base + b < width and y < height:
+            ev_t[n] = t
+            ev_x[n] = base + b
+            ev_y[n] = y
+            ev_p[n] = pol
+            n += 1
+        elif skip:
+            counters[C_DROPPED_EVENTS] += 1
+        else:
+            return n, ERR_Y_OUTSIDE if y >= height else ERR_X_OUTSIDE
+    return n, ERR_NONE
+
+
+@njit(cache=True, nogil=True)
+def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id, tr_value, counters):
+    """Decode ``words[pos:]`` into the output arrays until the words end or an output fills up.
+
+    Returns ``(next_pos, n_events, n_triggers, error)``; ``error`` is ``ERR_NONE`` or, unless
+    ``skip``, the first corruption met, at word ``next_pos`` (where decoding stopped).
+    ``state`` is read at entry and written back at exit, so calls can resume anywhere.
+    """
+    ev_cap = ev_t.shape[0] - VECTOR_MAX_EVENTS
+    tr_cap = tr_t.shape[0]
+    wraps = state[S_WRAPS]
+    high = state[S_HIGH]
+    low = state[S_LOW]
+    y = state[S_Y]
+    base = state[S_BASE_X]
+    pol = state[S_POL]
+    have_time = state[S_HAVE_TIME] != 0
+    have_y = state[S_HAVE_Y] != 0
+    have_base = state[S_HAVE_BASE] != 0
+    t = (wraps << 24) | (high << 12) | low
+    row_ok = have_time and have_y and y < height
+    n = 0
+    m = 0
+    err = ERR_NONE
+    nw = words.shape[0]
+    while pos < nw and n <= ev_cap and m < tr_cap:
+        w = np.int64(words[pos])
+        kind = w >> 12
+        if kind == 0x4:  # VECT_12 first: the bulk of a busy stream
+            mask = w & 0xFFF
+            if row_ok and have_base and base + 12 <= width:
+                # Branch-free, constant trip counts (unrolled): t, y, p are the same for the whole word,
+                # so all 12 slots are filled; only x is compacted to the valid bits. Slots past the
+                # last valid one are overwritten by the next word. Unsigned indices spare numba's
+                # negative-index wraparound select on every store (~20 % faster).
+                for b in range(12):
+                    i = np.uint64(n + b)
+                    ev_t[i] = t
+                    ev_y[i] = y
+                    ev_p[i] = pol
+                for b in range(12):
+                    ev_x[np.uint64(n)] = base + b
+                    n += (mask >> b) & 1
+            elif mask != 0:
+                n, err = _vector_checked(mask, 12, base, y, pol, t, have_time and have_y and have_base,
+                                         width, height, skip, ev_t, ev_x, ev_y, ev_p, n, counters)
+                if err != ERR_NONE:
+                    break
+            base += 12
+        elif kind == 0x5:  # VECT_8
+            mask = w & 0xFF
+            if row_ok and have_base and base + 8 <= width:
+                for b in range(8):
+                    i = np.uint64(n + b)
+                    ev_t[i] = t
+                    ev_y[i] = y
+                    ev_p[i] = pol
+                for b in range(8):
+                    ev_x[np.uint64(n)] = base + b
+                    n += (mask >> b) & 1
+            elif mask != 0:
+                n, err = _vector_checked(mask, 8, base, y, pol, t, have_time and have_y and have_base,
+                                         width, height, skip, ev_t, ev_x, ev_y, ev_p, n, counters)
+                if err != ERR_NONE:
+                    break
+            base += 8
+        elif kind == 0x2:  # EVT_ADDR_X: one event
+            x = w & 0x7FF
+            if row_ok and x < width:
+                i = np.uint64(n)
+                ev_t[i] = t
+                ev_x[i] = x
+                ev_y[i] = y
+                ev_p[i] = (w >> 11) & 1
+                n += 1
+            elif not (have_time and have_y) or skip:
+                counters[C_DROPPED_EVENTS] += 1
+            else:
+                err = ERR_Y_OUTSIDE if y >= height else ERR_X_OUTSIDE
+                break
+        elif kind == 0x0:  # EVT_ADDR_Y (bit 11: system type, not needed)
+            y = w & 0x7FF
+            have_y = True
+            row_ok = have_time and y < height
+        elif kind == 0x3:  # VECT_BASE_X
+            base = w & 0x7FF
+            pol = (w >> 11) & 1
+            have_base = True
+        elif kind == 0x6:  # EVT_TIME_LOW
+            new_low = w & 0xFFF
+            if have_time:
+                if new_low >= low:
+                    low = new_low
+                    t = (wraps << 24) | (high << 12) | low
+                elif skip:
+                    _skip(counters, pos)
+                else:
+                    err = ERR_TIME_BACKWARDS
+                    break
+        elif kind == 0x8:  # EVT_TIME_HIGH
+            new_high = w & 0xFFF
+            if not have_time:
+                high = new_high
+                low = 0
+                have_time = True
+                row_ok = have_y and y < height
+            elif new_high > high:
+                high = new_high
+                low = 0
+            elif new_high < high:
+                if high - new_high >= 2048:
+                    wraps += 1
+                    high = new_high
+                    low = 0
+                elif skip:
+                    _skip(counters, pos)
+                else:
+                    err = ERR_TIME_BACKWARDS
+                    break
+            t = (wraps << 24) | (high << 12) | low
+        elif kind == 0xA:  # EXT_TRIGGER
+            if have_time:
+                tr_t[m] = t
+                tr_id[m] = (w >> 8) & 0xF
+                tr_value[m] = w & 1
+                m += 1
+            else:
+                counters[C_DROPPED_EVENTS] += 1
+        elif kind == 0x7 or kind == 0xE or kind == 0xF:  # CONTINUED_4, OTHERS, CONTINUED_12
+            pass
+        elif skip:
+            _skip(counters, pos)
+        else:
+            err = ERR_UNKNOWN_TYPE
+            break
+        pos += 1
+    state[S_WRAPS] = wraps
+    state[S_HIGH] = high
+    state[S_LOW] = low
+    state[S_Y] = y
+    state[S_BASE_X] = base
+    state[S_POL] = pol
+    state[S_HAVE_TIME] = have_time
+    state[S_HAVE_Y] = have_y
+    state[S_HAVE_BASE] = have_base
+    return pos, n, m, err

@@ -1,0 +1,172 @@
+"""Streaming of fixed-size-word Prophesee RAW payloads (EVT 3.0, EVT 2.0) through a compiled kernel.
+
+The file is read ``chunk_bytes`` at a time into one reused buffer; a partial word at the end of a
+read is carried to the next, and the kernel's state vector carries everything else, so what is
+decoded never depends on the chunk size. Each kernel call fills fresh output arrays of at most
+``BATCH_EVENTS`` (handed out as they are, no copy), so memory stays bounded by the chunk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import ClassVar
+
+import numpy as np
+
+from evproc.errors import DecodeError
+from evproc.events import P_DTYPE, T_DTYPE, XY_DTYPE, Events, Triggers
+from evproc.io.base import EventReader, ReaderSettings
+from evproc.io.raw_header import parse_header, read_header
+
+_MAX_NOTES = 5
+
+BATCH_EVENTS = 1 << 18
+"""Most events per yielded batch. 256 Ki events are 3.75 MiB of output: small enough to stay in the
+L3 cache while the consumer (compression, the store) reads them, large enough that the per-batch
+Python overhead (~20 us) is < 3 % at 300 M events/s."""
+
+
+class RawWordReader(EventReader):
+    """Base of the RAW readers: header, chunked reading, error reporting. Subclasses give the kernel."""
+
+    supports_triggers = True
+    supports_header = True
+    supports_geometry = True
+    encoding: ClassVar[str]
+    """Header encoding this reader decodes ('evt3', 'evt2')."""
+    label: ClassVar[str]
+    """Format name in messages ('EVT 3.0')."""
+    word_bytes: ClassVar[int]
+    """Bytes per word, B."""
+    max_coordinate: ClassVar[int] = 2048
+    """Coordinates the format can address (used when the header states no geometry), px."""
+    max_events_per_word: ClassVar[int] = 1
+    """Most events one word decodes to (the kernel stops this far before the output's end)."""
+
+    def __init__(self, path, settings: ReaderSettings | None = None) -> None:
+        super().__init__(path, settings)
+        if self.settings.chunk_bytes < 1:
+            raise DecodeError(f"{self.path}: chunk_bytes must be >= 1, got {self.settings.chunk_bytes}")
+        self._raw = read_header(self.path)
+        if not self._raw.entries:
+            raise DecodeError(
+                f"{self.path}: no '% key value' RAW header at byte offset 0, so not a Prophesee {self.label} file"
+            )
+        if self._raw.encoding not in (None, self.encoding):
+            raise DecodeError(
+                f"{self.path}: header says the payload is {self._raw.encoding!r}, not {self.label} ({self.encoding!r})"
+            )
+        self._fh = None
+
+    @classmethod
+    def sniff(cls, path, head: bytes) -> bool:
+        return parse_header(head).encoding == cls.encoding
+
+    @property
+    def width(self) -> int | None:
+        return self._raw.width
+
+    @property
+    def height(self) -> int | None:
+        return self._raw.height
+
+    @property
+    def header(self) -> dict[str, str]:
+        return dict(self._raw.entries)
+
+    @property
+    def data_offset(self) -> int:
+        """Byte offset of the first payload word, B."""
+        return self._raw.data_offset
+
+    # -- what subclasses provide ------------------------------------------------------------------
+
+    def _new_state(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _kernel(self, words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id, tr_value, counters):
+        raise NotImplementedError
+
+    def _describe(self, err: int, word: int, state: np.ndarray, width: int, height: int) -> str:
+        """What error code ``err`` at ``word`` means, for the message."""
+        raise NotImplementedError
+
+    def _event_capacity(self, chunk_bytes: int) -> int:
+        return min(max(chunk_bytes // 4, 16), BATCH_EVENTS) + self.max_events_per_word
+
+    # -- streaming --------------------------------------------------------------------------------
+
+    def _note(self, text: str) -> None:
+        if len(self.stats.notes) < _MAX_NOTES:
+            self.stats.notes.append(text)
+
+    def chunks(self) -> Iterator[tuple[Events, Triggers]]:
+        chunk_bytes = self.settings.chunk_bytes
+        skip = self.settings.on_corrupt == "skip"
+        width = self.width or self.max_coordinate
+        height = self.height or self.max_coordinate
+        wb = self.word_bytes
+        ev_cap = self._event_capacity(chunk_bytes)
+        tr_cap = max(chunk_bytes // 64, 16)
+        state = self._new_state()
+        counters = np.zeros(3, dtype=np.int64)
+        buf = np.empty(chunk_bytes + wb, dtype=np.uint8)
+        carry = 0
+        buf_offset = self.data_offset  # file offset of buf[0], B
+        self._fh = self.path.open("rb")
+        with self._fh as fh:
+            fh.seek(buf_offset)
+            while True:
+                got = fh.readinto(memoryview(buf)[carry : carry + chunk_bytes])
+                if not got:
+                    break
+                total = carry + got
+                n_words = total // wb
+                words = buf[: n_words * wb].view(f"<u{wb}")
+                pos = 0
+                while pos < n_words:
+                    ev_t = np.empty(ev_cap, T_DTYPE)
+                    ev_x = np.empty(ev_cap, XY_DTYPE)
+                    ev_y = np.empty(ev_cap, XY_DTYPE)
+                    ev_p = np.empty(ev_cap, P_DTYPE)
+                    tr_t = np.empty(tr_cap, T_DTYPE)
+                    tr_id = np.empty(tr_cap, P_DTYPE)
+                    tr_value = np.empty(tr_cap, P_DTYPE)
+                    counters[:] = (0, 0, -1)
+                    pos, n, m, err = self._kernel(
+                        words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id, tr_value, counters
+                    )
+                    self._account(counters, buf_offset)
+                    if err:
+                        offset = buf_offset + pos * wb
+                        what = self._describe(int(err), int(words[pos]), state, width, height)
+                        raise DecodeError(f"{self.path}: {what} at byte offset {offset}")
+                    if n or m:
+                        yield (
+                            Events(ev_t[:n], ev_x[:n], ev_y[:n], ev_p[:n]),
+                            Triggers(tr_t[:m], tr_id[:m], tr_value[:m]),
+                        )
+                carry = total - n_words * wb
+                buf[:carry] = buf[n_words * wb : total]
+                buf_offset += n_words * wb
+        if carry:
+            what = (
+                f"truncated {self.label} data: {carry} trailing byte(s) at byte offset {buf_offset} "
+                f"do not make a whole {8 * wb}-bit word"
+            )
+            if not skip:
+                raise DecodeError(f"{self.path}: {what}")
+            self.stats.skipped_words += 1
+            self._note(what)
+
+    def _account(self, counters: np.ndarray, buf_offset: int) -> None:
+        skipped = int(counters[0])
+        if skipped:
+            self.stats.skipped_words += skipped
+            first = buf_offset + int(counters[2]) * self.word_bytes
+            self._note(f"skipped {skipped} corrupt {self.label} word(s), the first at byte offset {first}")
+        self.stats.skipped_events += int(counters[1])
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()

@@ -1,0 +1,211 @@
+"""Reading the zarr v3 event store: time windows via ``index/ms_to_idx``, streaming window iteration.
+
+A time ``t`` maps to an event index with two ms_to_idx lookups (the ms bin of ``t`` and the
+next one) and one ``searchsorted`` over the events of that bin; only the chunk holding that
+bin is decompressed. :meth:`EventStore.iter_windows` streams chunk by chunk, holding at most
+one window plus halos plus one chunk in memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from evproc.errors import StoreError, StoreIncompleteError
+from evproc.events import Events, Triggers
+from evproc.store.settings import STORE_VERSION
+from evproc.store.writer import MS_US
+
+_COLUMNS = ("t", "x", "y", "p")
+
+
+@dataclass(frozen=True)
+class Window:
+    """One time window of a store: ``events`` cover ``[t0_us - halo_us, t1_us + halo_us)``."""
+
+    t0_us: int
+    """Window start (inclusive), us."""
+    t1_us: int
+    """Window end (exclusive), us."""
+    events: Events
+    """Events of the window and its halos, shapes (N,)."""
+
+
+def open_store(path: str | Path) -> "EventStore":
+    """Open a complete store (StoreIncompleteError if it lacks ``complete: true``)."""
+    return EventStore(path)
+
+
+class EventStore:
+    """A complete event store opened for reading."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise StoreError(f"{self.path}: no such store")
+        try:
+            group = zarr.open_group(self.path, mode="r")
+            self.attrs: dict = dict(group.attrs)
+        except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError, KeyError) as exc:
+            raise StoreError(f"{self.path}: not a zarr event store ({exc})") from exc
+        if "evproc_store_version" not in self.attrs:
+            raise StoreError(f"{self.path}: not an evproc event store (no evproc_store_version attribute)")
+        if self.attrs.get("complete") is not True:
+            raise StoreIncompleteError(f"{self.path}: store is incomplete (no complete: true); "
+                                       "its ingest was interrupted or is still running -- re-run the ingest")
+        if self.attrs["evproc_store_version"] != STORE_VERSION:
+            raise StoreError(f"{self.path}: store version {self.attrs['evproc_store_version']} "
+                             f"is not supported (this evproc reads {STORE_VERSION})")
+        try:
+            self._ev = {c: group[f"events/{c}"] for c in _COLUMNS}
+            self._tr = {c: group[f"triggers/{c}"] for c in ("t", "id", "value")}
+            self._ms_array = group["index/ms_to_idx"]
+        except KeyError as exc:
+            raise StoreError(f"{self.path}: store lacks array {exc}") from exc
+        self.width = int(self.attrs["width"])
+        self.height = int(self.attrs["height"])
+        self.n_events = int(self.attrs["n_events"])
+        self.t_first_us = None if self.attrs["t_first_us"] is None else int(self.attrs["t_first_us"])
+        self.t_last_us = None if self.attrs["t_last_us"] is None else int(self.attrs["t_last_us"])
+        for c, arr in self._ev.items():
+            if arr.shape != (self.n_events,):
+                raise StoreError(f"{self.path}: events/{c} has {arr.shape[0]} entries, attrs say {self.n_events}")
+        self.chunk_events = int(self._ev["t"].chunks[0])
+        self._ms: np.ndarray | None = None
+        self._t_cache: tuple[int, np.ndarray] | None = None
+
+    @property
+    def ms_to_idx(self) -> np.ndarray:
+        """(K,) int64: entry k is the first index with t >= t_first_us + k*1000 (loaded once)."""
+        if self._ms is None:
+            self._ms = np.asarray(self._ms_array[:], np.int64)
+        return self._ms
+
+    def _t_chunk(self, ci: int) -> np.ndarray:
+        # One decoded chunk of t is cached: nearby lookups (a window's two ends) hit it. The tuple is
+        # read and replaced whole, so threads sharing a store (dask tasks) never mix two chunks.
+        cache = self._t_cache
+        if cache is None or cache[0] != ci:
+            c = self.chunk_events
+            cache = (ci, self._ev["t"][ci * c : min((ci + 1) * c, self.n_events)])
+            self._t_cache = cache
+        return cache[1]
+
+    def _t_between(self, lo: int, hi: int) -> np.ndarray:
+        c = self.chunk_events
+        if lo // c == (hi - 1) // c:
+            base = (lo // c) * c
+            return self._t_chunk(lo // c)[lo - base : hi - base]
+        return self._ev["t"][lo:hi]
+
+    def _bin_bounds(self, t_us: int) -> tuple[int, int] | int:
+        """Index bounds [lo, hi) holding the first event with t >= t_us, or the answer itself."""
+        if self.n_events == 0 or t_us <= self.t_first_us:
+            return 0
+        if t_us > self.t_last_us:
+            return self.n_events
+        ms = self.ms_to_idx
+        k = (int(t_us) - self.t_first_us) // MS_US
+        lo = int(ms[k])
+        hi = int(ms[k + 1]) if k + 1 < ms.size else self.n_events
+        return lo, hi
+
+    def index_of_time(self, t_us: int) -> int:
+        """First event index with t >= ``t_us`` (n_events if none)."""
+        bounds = self._bin_bounds(t_us)
+        if isinstance(bounds, int):
+            return bounds
+        lo, hi = bounds
+        if lo == hi:
+            return lo
+        return lo + int(np.searchsorted(self._t_between(lo, hi), t_us, side="left"))
+
+    def read_range(self, i0: int, i1: int) -> Events:
+        """Events with index in [i0, i1), clipped to the store."""
+        i0, i1 = max(0, int(i0)), min(self.n_events, int(i1))
+        if i1 <= i0:
+            return Events.empty()
+        return Events(*(np.asarray(self._ev[c][i0:i1]) for c in _COLUMNS))
+
+    def read_window(self, t0_us: int, t1_us: int) -> Events:
+        """Events with t0_us <= t < t1_us."""
+        if t1_us <= t0_us:
+            return Events.empty()
+        i0, i1 = self.index_of_time(t0_us), self.index_of_time(t1_us)
+        if i1 <= i0:
+            return Events.empty()
+        # The lookups left t's chunk decoded in the cache: reuse it instead of decoding t again.
+        t = np.array(self._t_between(i0, i1))
+        return Events(t, *(np.asarray(self._ev[c][i0:i1]) for c in _COLUMNS[1:]))
+
+    def triggers(self) -> Triggers:
+        """All external triggers, shapes (M,)."""
+        return Triggers(*(np.asarray(self._tr[c][:]) for c in ("t", "id", "value")))
+
+    def iter_windows(self, window_us: int, *, halo_us: int = 0, t_start_us: int | None = None,
+                     t_end_us: int | None = None) -> Iterator[Window]:
+        """Consecutive windows [t0, t0 + window_us) from t_start_us (default: first event) up to
+        t_end_us (default: last event + 1 us; the last window is cut there), each with its halos."""
+        if int(window_us) <= 0:
+            raise StoreError(f"{self.path}: iter_windows window_us must be > 0, got {window_us}")
+        if int(halo_us) < 0:
+            raise StoreError(f"{self.path}: iter_windows halo_us must be >= 0, got {halo_us}")
+        if self.n_events == 0 and (t_start_us is None or t_end_us is None):
+            return
+        start = self.t_first_us if t_start_us is None else int(t_start_us)
+        end = self.t_last_us + 1 if t_end_us is None else int(t_end_us)
+        buf = _StreamBuffer(self)
+        for t0 in range(start, end, int(window_us)):
+            t1 = min(t0 + int(window_us), end)
+            yield Window(t0, t1, buf.window(t0 - halo_us, t1 + halo_us))
+
+
+class _StreamBuffer:
+    """Events of a sliding index range [b0, b1), filled in whole chunks, dropped behind."""
+
+    def __init__(self, store: EventStore) -> None:
+        self.store = store
+        self.b0 = 0
+        self.cols = {c: np.empty(0, store._ev[c].dtype) for c in _COLUMNS}
+
+    @property
+    def b1(self) -> int:
+        return self.b0 + self.cols["t"].size
+
+    def _ensure(self, lo: int, hi: int) -> None:
+        s = self.store
+        c = s.chunk_events
+        if lo < self.b0 or lo > self.b1:  # jumped outside the buffer: restart at lo's chunk
+            self.b0 = (lo // c) * c
+            self.cols = {k: np.empty(0, v.dtype) for k, v in self.cols.items()}
+        elif lo > self.b0:
+            self.cols = {k: v[lo - self.b0 :] for k, v in self.cols.items()}
+            self.b0 = lo
+        if hi > self.b1:
+            # Reads end on chunk boundaries so each chunk is decompressed once.
+            end = min(s.n_events, -(-hi // c) * c)
+            new = {k: np.asarray(s._ev[k][self.b1 : end]) for k in _COLUMNS}
+            self.cols = {k: np.concatenate([self.cols[k], new[k]]) for k in _COLUMNS}
+
+    def _index(self, t_us: int, keep_from: int | None) -> tuple[int, int]:
+        """(first index with t >= t_us, start of its ms bin), keeping the buffer from keep_from."""
+        bounds = self.store._bin_bounds(t_us)
+        if isinstance(bounds, int):
+            return bounds, bounds
+        lo, hi = bounds
+        self._ensure(lo if keep_from is None else min(lo, keep_from), hi)
+        return lo + int(np.searchsorted(self.cols["t"][lo - self.b0 : hi - self.b0], t_us, side="left")), lo
+
+    def window(self, t0_us: int, t1_us: int) -> Events:
+        # Keep from the start of t0's ms bin, not from i0: the next window's t0 falls in this bin
+        # or a later one, so the buffer only ever moves forward.
+        i0, bin0 = self._index(t0_us, None)
+        i1, _ = self._index(t1_us, bin0)
+        i1 = max(i0, i1)
+        self._ensure(min(bin0, i0), i1)
+        o0, o1 = i0 - self.b0, i1 - self.b0
+        return Events(*(self.cols[c][o0:o1] for c in _COLUMNS))

@@ -1,0 +1,180 @@
+"""Padding to bucketed static sizes, so chunks of any length reuse a few compiled programs.
+
+XLA compiles one program per input shape. Event chunks are padded to the next size of the form
+``2**k`` or ``3 * 2**(k-1)`` (at most 50 % padding, about two buckets per octave) and carry a
+``valid`` mask; every kernel ignores padded entries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+MIN_BUCKET = 1024
+"""Smallest bucket, events: tiny chunks all share one program."""
+
+
+def bucket_size(n: int, *, min_size: int = MIN_BUCKET) -> int:
+    """Smallest ``2**k`` or ``3 * 2**(k-1)`` that is >= ``max(n, min_size)``."""
+    if n < 0:
+        raise ValueError(f"bucket_size: n must be >= 0, got {n}")
+    n = max(int(n), int(min_size), 1)
+    p = 1 << (n - 1).bit_length()  # next power of two >= n
+    three_quarter = 3 * (p >> 2)
+    return three_quarter if p >= 4 and three_quarter >= n else p
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class EventChunk:
+    """One chunk of events padded to a static length ``N``; all fields have shape ``(N,)``."""
+
+    t_rel: jax.Array
+    """int32 time offset from the chunk start, us (padding: 0)."""
+    x: jax.Array
+    """int32 column, px (padding: 0)."""
+    y: jax.Array
+    """int32 row, px (padding: 0)."""
+    p: jax.Array
+    """int32 polarity, 0 = OFF, 1 = ON (padding: 0)."""
+    valid: jax.Array
+    """bool, False on padding."""
+
+    @property
+    def size(self) -> int:
+        """Static padded length ``N``."""
+        return int(self.t_rel.shape[0])
+
+
+def pad_events(t_rel, x, y, p, *, size: int | None = None, min_size: int = MIN_BUCKET) -> EventChunk:
+    """Pad host arrays of one chunk to a bucketed static length.
+
+    Args:
+        t_rel: ``(n,)`` integer us offsets from the chunk start, ``0 <= t_rel < 2**31``.
+        x, y: ``(n,)`` integer pixel coordinates (non-negative).
+        p: ``(n,)`` polarity, 0 = OFF, 1 = ON (any integer dtype or bool).
+        size: padded length ``N``; default ``bucket_size(n, min_size=min_size)``.
+        min_size: smallest bucket when ``size`` is not given.
+
+    Returns:
+        :class:`EventChunk` of numpy arrays (int32 / bool), shape ``(N,)`` each; jax converts them
+        on the first kernel call.
+    """
+    arrays = [np.asarray(a) for a in (t_rel, x, y, p)]
+    n = arrays[0].shape[0] if arrays[0].ndim == 1 else -1
+    for name, a in zip(("t_rel", "x", "y", "p"), arrays):
+        if a.ndim != 1 or a.shape[0] != n:
+            raise ValueError(f"pad_events: {name} has shape {a.shape}, expected ({max(n, 0)},) like t_rel")
+    size = bucket_size(n, min_size=min_size) if size is None else int(size)
+    if size < n:
+        raise ValueError(f"pad_events: size {size} is smaller than the chunk ({n} events)")
+    if n:
+        t = arrays[0]
+        if int(t.min()) < 0 or int(t.max()) >= 2**31:
+            raise ValueError(f"pad_events: t_rel must lie in [0, 2**31) us, got [{t.min()}, {t.max()}]")
+        if int(arrays[1].min()) < 0 or int(arrays[2].min()) < 0:
+            raise ValueError("pad_events: x and y must be non-negative")
+    out = []
+    for a in arrays:
+        buf = np.zeros(size, np.int32)
+        buf[:n] = a
+        out.append(buf)
+    valid = np.zeros(size, bool)
+    valid[:n] = True
+    return EventChunk(out[0], out[1], out[2], out[3], valid)
+
+
+_BLOCK = 16
+_SPARSE_BLOCKS = (64, 32, 16)
+
+
+@jax.jit
+def prefix_count(mask: jax.Array) -> jax.Array:
+    """Inclusive running count of True along the last axis: ``(*, n)`` bool -> ``(*, n)`` int32.
+
+    XLA's CPU cumsum is several times slower than a blocked form: within blocks of 16 the prefix
+    sum is a matmul with an upper-triangular ones matrix (exact in float32, block sums <= 16), and
+    the block totals are prefix-summed the same way, recursively.
+    """
+    n = mask.shape[-1]
+    if n >= 2**24:
+        return jnp.cumsum(mask, axis=-1, dtype=jnp.int32)
+    return _blocked_cumsum(mask.astype(jnp.float32))
+
+
+def _blocked_cumsum(v: jax.Array) -> jax.Array:
+    n = v.shape[-1]
+    if n <= _BLOCK:
+        return jnp.cumsum(v, axis=-1).astype(jnp.int32)
+    pad = (-n) % _BLOCK
+    r = jnp.pad(v, [(0, 0)] * (v.ndim - 1) + [(0, pad)]).reshape(v.shape[:-1] + (-1, _BLOCK))
+    inner = r @ jnp.triu(jnp.ones((_BLOCK, _BLOCK), jnp.float32))
+    totals = inner[..., -1]
+    # Totals of a row stay < 2**24, so the float32 matmuls of the next level are exact too.
+    before = _blocked_cumsum(totals) - totals.astype(jnp.int32)
+    out = inner.astype(jnp.int32) + before[..., None]
+    return out.reshape(v.shape[:-1] + (-1,))[..., :n]
+
+
+@partial(jax.jit, static_argnums=(1,))
+def compact_indices(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+    """Positions of True along the last axis, in order: a fast ``nonzero(size=...)``.
+
+    Args:
+        mask: ``(*, n)`` bool.
+        size: static number of output slots.
+
+    Returns:
+        ``(index (*, size) int32 ascending, padded with n; count (*,) int32 number of True)``.
+        Past the capacity (``count > size``) the index holds a subset of the True positions
+        and ``count`` may be any value above ``size``.
+    """
+    n = mask.shape[-1]
+    for block in _SPARSE_BLOCKS:
+        blocks = min(-(-n // block), size)
+        if n % block == 0 and 4 * blocks * block <= n:
+            return _compact_two_level(mask, size, blocks, block)
+    rank = prefix_count(mask)
+    count = rank[..., -1] if n else jnp.zeros(mask.shape[:-1], jnp.int32)
+    # Slot `size` of each row is a sink for False entries and for True ones past the capacity.
+    dest = jnp.where(mask & (rank <= size), rank - 1, size)
+    lead = mask.shape[:-1]
+    rows = int(np.prod(lead, dtype=int))
+    flat_dest = dest.reshape(-1, n) + (jnp.arange(rows, dtype=jnp.int32) * (size + 1))[:, None]
+    src = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), flat_dest.shape)
+    out = jnp.full(flat_dest.shape[0] * (size + 1), n, jnp.int32).at[flat_dest.reshape(-1)].set(
+        src.reshape(-1), mode="drop")
+    return out.reshape(lead + (size + 1,))[..., :size], count
+
+
+def _compact_two_level(mask: jax.Array, size: int, blocks: int, block: int) -> tuple[jax.Array, jax.Array]:
+    """Sparse masks: compact the ``block``-wide blocks holding any True first (at most ``size`` of them
+    can, when the count fits), then the True entries inside the gathered blocks."""
+    n = mask.shape[-1]
+    lead = mask.shape[:-1]
+    per_block = mask.reshape(lead + (n // block, block))
+    block_idx, n_blocks = compact_indices(per_block.any(axis=-1), blocks)
+    safe = jnp.minimum(block_idx, n // block - 1)
+    gathered = jnp.take_along_axis(per_block, safe[..., None], axis=-2) & (block_idx < n // block)[..., None]
+    inner, count = compact_indices(gathered.reshape(lead + (blocks * block,)), size)
+    # Summing the whole mask costs more than all the rest; more active blocks than slots
+    # already proves an overflow.
+    count = jnp.where(n_blocks > blocks, jnp.maximum(count, n_blocks), count)
+    inner_safe = jnp.minimum(inner, blocks * block - 1)
+    pos = jnp.take_along_axis(safe, inner_safe // block, axis=-1) * block + inner_safe % block
+    return jnp.where(inner < blocks * block, pos, n).astype(jnp.int32), count
+
+
+def check_chunk(where: str, chunk: EventChunk, **per_event) -> None:
+    """ValueError unless all chunk fields and the named per-event arrays are ``(N,)``."""
+    n = chunk.t_rel.shape
+    arrays = dict(x=chunk.x, y=chunk.y, p=chunk.p, valid=chunk.valid, **per_event)
+    if len(n) != 1:
+        raise ValueError(f"{where}: chunk.t_rel must have shape (N,), got {n}")
+    for name, a in arrays.items():
+        if a.shape != n:
+            raise ValueError(f"{where}: {name} has shape {a.shape}, expected {n} like chunk.t_rel")

@@ -1,0 +1,226 @@
+"""Per-pixel event counts over sliding time windows, stored sparsely on the active pixels.
+
+The ring-marker papers (ring-marker-localization.txt Sec. III-A; ring-marker-localization-and-
+attitude.txt Algorithm 1, lines 1-3) sum W binary event frames of frame time 1/N s in a FIFO
+buffer. Here window ``k`` covers ``[k * step_us, k * step_us + window_us)`` of the chunk. Events
+are first scatter-added into bins of width ``gcd(window_us, step_us)`` (the frame, when built
+with :meth:`CountSettings.from_frames`) on the list of active pixels only (a 1280x720 sensor
+with LED blobs has well under 1 % active pixels), then every window is a difference of a
+cumulative sum over bins: one pass over the events whatever the window overlap, never one
+frame per event. :func:`dense_counts` / :func:`dense_mask` scatter to ``(n_windows, H, W)``
+when a full-sensor image is needed (morphology, display).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from ._static import EventChunk, check_chunk, prefix_count
+
+
+@dataclass(frozen=True)
+class CountSettings:
+    """Window layout of one chunk; every field is static (it shapes the compiled program)."""
+
+    width: int
+    """Sensor width, px."""
+    height: int
+    """Sensor height, px."""
+    window_us: int = 80_000
+    """Window length, us (papers: 20 frames of 4 ms)."""
+    step_us: int = 4_000
+    """Shift between consecutive windows, us (papers: one 4 ms frame)."""
+    n_windows: int = 1
+    """Number of windows in the chunk; window k starts at k * step_us."""
+    max_pixels: int = 65_536
+    """Capacity of the active-pixel list; more active pixels set the overflow flag."""
+    frame_binary: bool = False
+    """Count each pixel at most once per bin of gcd(window_us, step_us) us (the papers' binary frames)."""
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height", "window_us", "step_us", "n_windows", "max_pixels"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"CountSettings.{name} must be > 0, got {getattr(self, name)}")
+
+    @staticmethod
+    def from_frames(width: int, height: int, *, frame_us: int = 4_000, window_frames: int = 20,
+                    step_frames: int = 1, n_windows: int = 1, max_pixels: int = 65_536,
+                    frame_binary: bool = True) -> "CountSettings":
+        """The papers' layout: ``window_frames`` binary frames of ``frame_us`` per window."""
+        return CountSettings(width, height, window_us=frame_us * window_frames, step_us=frame_us * step_frames,
+                             n_windows=n_windows, max_pixels=max_pixels, frame_binary=frame_binary)
+
+    @property
+    def bin_us(self) -> int:
+        """Bin width, us: gcd of window and step, so windows are whole numbers of bins."""
+        return math.gcd(self.window_us, self.step_us)
+
+    @property
+    def n_bins(self) -> int:
+        """Bins spanned by all windows of the chunk."""
+        return ((self.n_windows - 1) * self.step_us + self.window_us) // self.bin_us
+
+    @property
+    def span_us(self) -> int:
+        """Time covered by all windows, us: events at t_rel >= span_us are ignored."""
+        return self.n_bins * self.bin_us
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class SparseCounts:
+    """Window counts on the active pixels of a chunk. ``P = settings.max_pixels``."""
+
+    pixel_ids: jax.Array
+    """(P,) int32 ``y * width + x`` of active pixels, ascending; padding = ``width * height``."""
+    n_pixels: jax.Array
+    """() int32 number of active pixels (may exceed P when ``overflow``)."""
+    on: jax.Array
+    """(n_windows, P) int32 ON counts per window."""
+    off: jax.Array
+    """(n_windows, P) int32 OFF counts per window."""
+    both: jax.Array
+    """(n_windows, P) int32 counts of either polarity (with frame_binary: bins with any event)."""
+    overflow: jax.Array
+    """() bool, True when more than P pixels were active (events of the extra pixels dropped)."""
+    width: int = field(metadata=dict(static=True))
+    """Sensor width, px."""
+    height: int = field(metadata=dict(static=True))
+    """Sensor height, px."""
+
+    @property
+    def valid(self) -> jax.Array:
+        """(P,) bool, True on real active pixels."""
+        return self.pixel_ids < self.width * self.height
+
+
+def active_pixels(pix: jax.Array, keep: jax.Array, n_pix: int, max_pixels: int):
+    """Compact the set of pixel ids that occur in ``pix`` where ``keep``.
+
+    Args:
+        pix: ``(N,)`` int32 pixel ids in ``[0, n_pix)``.
+        keep: ``(N,)`` bool, entries to consider.
+        n_pix: static number of pixel ids (``width * height``).
+        max_pixels: static capacity ``P``.
+
+    Returns:
+        ``(ids (P,) int32 ascending, padded with n_pix; slot (N,) int32 index of each entry's
+        pixel in ids, P where not kept or overflowed; n_active () int32)``.
+    """
+    target = jnp.where(keep, pix, n_pix)
+    occupied = jnp.zeros(n_pix, jnp.bool_).at[target].set(True, mode="drop")
+    # An O(H*W) prefix count compacts the active set without sorting the events.
+    rank = prefix_count(occupied) - 1
+    n_active = rank[-1] + 1
+    dest = jnp.where(occupied & (rank < max_pixels), rank, max_pixels)
+    ids = jnp.full(max_pixels, n_pix, jnp.int32).at[dest].set(jnp.arange(n_pix, dtype=jnp.int32), mode="drop")
+    slot = jnp.where(keep, rank[jnp.minimum(pix, n_pix - 1)], max_pixels)
+    slot = jnp.where(slot < max_pixels, slot, max_pixels)
+    return ids, slot.astype(jnp.int32), n_active
+
+
+def count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
+    """Count events per active pixel and sliding window.
+
+    Args:
+        chunk: padded events (``t_rel`` us from the chunk start); events outside the sensor or
+            at ``t_rel >= settings.span_us`` are ignored.
+        settings: static window layout.
+
+    Returns:
+        :class:`SparseCounts` with ``(n_windows, P)`` ON, OFF and either-polarity counts.
+    """
+    check_chunk("count_windows", chunk)
+    return _count_windows(chunk, settings)
+
+
+@jax.jit(static_argnames=("settings",))
+def _count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
+    s = settings
+    n_pix = s.width * s.height
+    t = chunk.t_rel.astype(jnp.int32)
+    x = chunk.x.astype(jnp.int32)
+    y = chunk.y.astype(jnp.int32)
+    bin_idx = t // s.bin_us
+    keep = (chunk.valid & (t >= 0) & (bin_idx < s.n_bins) & (x >= 0) & (x < s.width) & (y >= 0) & (y < s.height))
+    pix = jnp.where(keep, y * s.width + x, 0)
+    ids, slot, n_active = active_pixels(pix, keep, n_pix, s.max_pixels)
+    on = (chunk.p != 0).astype(jnp.int32)
+    P = s.max_pixels
+    # One scatter-add over (bin, polarity, slot); overflowed / ignored events have slot == P
+    # and fall outside the flat range through a large index (mode="drop").
+    flat = jnp.where(slot < P, (bin_idx * 2 + on) * P + slot, s.n_bins * 2 * P)
+    per_bin = jnp.zeros(s.n_bins * 2 * P, jnp.int32).at[flat].add(1, mode="drop").reshape(s.n_bins, 2, P)
+    if s.frame_binary:
+        per_bin_both = (per_bin.sum(axis=1) > 0).astype(jnp.int32)
+        per_bin = (per_bin > 0).astype(jnp.int32)
+    else:
+        per_bin_both = per_bin.sum(axis=1)
+    off_w, on_w = (_window_sums(per_bin[:, i], s) for i in (0, 1))
+    return SparseCounts(ids, n_active, on_w, off_w, _window_sums(per_bin_both, s), n_active > P, s.width, s.height)
+
+
+def _window_sums(per_bin: jax.Array, s: CountSettings) -> jax.Array:
+    """(n_bins, P) -> (n_windows, P): window k sums bins [k*b, k*b + a)."""
+    a = s.window_us // s.bin_us
+    b = s.step_us // s.bin_us
+    if a <= 8:
+        # Few bins per window: a strided slices beat a prefix sum over all bins.
+        return sum(per_bin[j: j + b * (s.n_windows - 1) + 1: b] for j in range(a))
+    csum = jnp.concatenate([jnp.zeros_like(per_bin[:1]), jnp.cumsum(per_bin, axis=0)], axis=0)
+    start = jnp.arange(s.n_windows) * b
+    return csum[start + a] - csum[start]
+
+
+def dense_counts(counts: jax.Array, pixel_ids: jax.Array, width: int, height: int) -> jax.Array:
+    """Scatter sparse per-pixel values to full frames.
+
+    Args:
+        counts: ``(*, P)`` values per active pixel (any dtype; bool for masks).
+        pixel_ids: ``(P,)`` int32 pixel ids ``y * width + x``; ids ``>= width * height`` are padding.
+        width, height: static sensor size, px.
+
+    Returns:
+        ``(*, height, width)`` array of ``counts.dtype``, zero (False) off the active pixels.
+    """
+    return _dense(counts, pixel_ids, width, height)
+
+
+@jax.jit(static_argnames=("width", "height"))
+def _dense(counts, pixel_ids, width, height):
+    lead = counts.shape[:-1]
+    flat = counts.reshape(-1, counts.shape[-1])
+    out = jnp.zeros((flat.shape[0], width * height), counts.dtype)
+    out = out.at[:, pixel_ids].set(flat, mode="drop")
+    return out.reshape(*lead, height, width)
+
+
+def dense_mask(mask: jax.Array, pixel_ids: jax.Array, width: int, height: int) -> jax.Array:
+    """``(*, P)`` bool per active pixel -> ``(*, height, width)`` bool frames (see :func:`dense_counts`)."""
+    return dense_counts(mask.astype(jnp.bool_), pixel_ids, width, height)
+
+
+@partial(jax.jit, static_argnames=("width", "height"))
+def event_slots(chunk: EventChunk, pixel_ids: jax.Array, width: int, height: int) -> jax.Array:
+    """Index of each event's pixel in an active-pixel list (to give events their blob label).
+
+    Args:
+        chunk: padded events.
+        pixel_ids: ``(P,)`` int32 ascending active pixel ids (padding ``>= width * height``).
+        width, height: static sensor size, px.
+
+    Returns:
+        ``(N,)`` int32 slot in ``[0, P)``, or ``P`` for padding, off-sensor or inactive pixels;
+        e.g. ``labels[jnp.minimum(slot, P - 1)] * (slot < P)`` labels the events.
+    """
+    P = pixel_ids.shape[0]
+    x, y = chunk.x.astype(jnp.int32), chunk.y.astype(jnp.int32)
+    inside = chunk.valid & (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    pix = jnp.where(inside, y * width + x, width * height)
+    j = jnp.minimum(jnp.searchsorted(pixel_ids, pix).astype(jnp.int32), P - 1)
+    return jnp.where(inside & (pixel_ids[j] == pix), j, P)

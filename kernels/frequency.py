@@ -1,0 +1,270 @@
+"""Blink frequency: per-pixel from inter-event intervals, per blob from a spectrum or a tone bank.
+
+Per pixel (Metavision FrequencyEstimation style): a blinking LED gives each pixel a burst of ON
+events at every rising edge and of OFF events at every falling edge, one period apart. Events of
+one pixel and polarity closer than half the shortest accepted period belong to one burst; the
+intervals between consecutive burst starts are the period samples. A pixel's frequency is
+1e6 / median(period samples in [1e6/max_freq_hz, 1e6/min_freq_hz]) when at least ``min_periods``
+samples agree with that median within ``tolerance``.
+
+Per blob: the thesis (event-led-relative-pose-thesis.txt Eq. 4.1) bins the events of a source
+into ``S[k] = sum_{t_k <= t_i < t_k + dt} p_i``. With signed polarity (+1 ON, -1 OFF) a square
+wave of frequency f gives impulses of alternating sign once per half period: no line at 2 f (as
+plain event counts give) but equal lines at f, 3 f, 5 f, ... Their running sum is the LED's on/off
+state, a square wave whose harmonics fall as 1/k^2 in power, so the spectrum used is that of the
+circular running sum, ``|rfft(S - mean S)[k]|^2 / (2 sin(pi k / n))^2`` (k >= 1), to pick the
+peak, refined by a parabola through the log power of its neighbours. For a few candidate marker
+frequencies, :func:`tone_bank` evaluates the Fourier sum exactly at the event times instead (a
+non-uniform DFT), and :func:`goertzel_power` is the Goertzel recurrence on binned signals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from ._static import EventChunk, check_chunk
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class IntervalSettings:
+    """Per-pixel interval estimator; numeric fields (jax leaves)."""
+
+    min_freq_hz: float = 10.0
+    """Lowest reported frequency, Hz (longer periods are ignored)."""
+    max_freq_hz: float = 30_000.0
+    """Highest reported frequency, Hz; events closer than half its period form one burst."""
+    tolerance: float = 0.1
+    """Relative deviation from the median period still counted as agreeing."""
+    min_periods: int = 3
+    """Agreeing period samples needed to report a frequency."""
+
+
+def pixel_frequency(chunk: EventChunk, slot: jax.Array, settings: IntervalSettings, *, max_pixels: int):
+    """Frequency of each active pixel from same-polarity inter-burst intervals.
+
+    Args:
+        chunk: padded events (any time order).
+        slot: ``(N,)`` int32 index of each event's pixel in the active list (``P`` = skip), from
+            :func:`evproc.kernels.counting.event_slots`.
+        settings: interval limits.
+        max_pixels: static active-list capacity ``P`` (``CountSettings.max_pixels``).
+
+    Returns:
+        ``(freq_hz (P,) float64, 0 where undetermined; n_agree (P,) int32 agreeing periods)``.
+    """
+    check_chunk("pixel_frequency", chunk, slot=jnp.asarray(slot))
+    return _pixel_frequency(chunk, jnp.asarray(slot, jnp.int32), settings, max_pixels)
+
+
+@partial(jax.jit, static_argnums=(3,))
+def _pixel_frequency(chunk, slot, settings, max_pixels):
+    P = max_pixels
+    s = settings
+    keep = chunk.valid & (slot < P)
+    key = jnp.where(keep, slot * 2 + (chunk.p != 0).astype(jnp.int32), 2 * P)
+    ks, ts = jax.lax.sort((key, chunk.t_rel.astype(jnp.int32)), num_keys=2)
+    n = ks.shape[0]
+    idx = jnp.arange(n, dtype=jnp.int32)
+    first = jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
+    gap = jnp.concatenate([jnp.zeros(1, jnp.int32), ts[1:] - ts[:-1]])
+    min_period_us = 1e6 / s.max_freq_hz
+    start = (ks < 2 * P) & (first | (gap > 0.5 * min_period_us))
+    # Previous burst start of the same key: exclusive running max of start indices.
+    last_start = jax.lax.cummax(jnp.where(start, idx, -1))
+    prev = jnp.concatenate([jnp.full(1, -1, jnp.int32), last_start[:-1]])
+    has_prev = start & ~first & (prev >= 0) & (ks[jnp.maximum(prev, 0)] == ks)
+    period = (ts - ts[jnp.maximum(prev, 0)]).astype(jnp.float64)
+    ok = has_prev & (period >= min_period_us) & (period <= 1e6 / s.min_freq_hz)
+    pix = jnp.where(ok, ks // 2, P)
+    # Segmented median: sort samples by (pixel, period); pixel p's samples start at off[p].
+    ps, per = jax.lax.sort((pix, jnp.where(ok, period, jnp.inf)), num_keys=2)
+    cnt = jax.ops.segment_sum(jnp.ones_like(ps), ps, num_segments=P + 1)[:P]
+    off = jnp.cumsum(cnt) - cnt
+    lo = per[jnp.clip(off + (cnt - 1) // 2, 0, n - 1)]
+    hi = per[jnp.clip(off + cnt // 2, 0, n - 1)]
+    med = jnp.where(cnt > 0, 0.5 * (lo + hi), jnp.nan)
+    med_ev = jnp.concatenate([med, jnp.full(1, jnp.nan)])[pix]
+    agree = ok & (jnp.abs(period - med_ev) <= s.tolerance * med_ev)
+    n_agree = jax.ops.segment_sum(agree.astype(jnp.int32), pix, num_segments=P + 1)[:P]
+    freq = jnp.where((n_agree >= s.min_periods) & (cnt > 0), 1e6 / med, 0.0)
+    return freq, n_agree
+
+
+@dataclass(frozen=True)
+class SpectrumSettings:
+    """Binned blob spectrum; static fields (they shape the program)."""
+
+    bin_us: int = 10
+    """Bin width of S[k], us (Nyquist 1e6 / (2 bin_us) Hz must exceed the highest frequency)."""
+    n_bins: int = 8192
+    """Bins from t_rel = 0; events at t_rel >= bin_us * n_bins are ignored (resolution 1e6/(bin_us n_bins) Hz)."""
+    max_blobs: int = 64
+    """Segments 1..max_blobs are analysed; 0 is background."""
+    min_freq_hz: float = 5.0
+    """Lowest frequency searched for the peak, Hz."""
+    max_freq_hz: float = 50_000.0
+    """Highest frequency searched for the peak, Hz."""
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class BlobFrequency:
+    """Dominant frequency per blob; row ``k - 1`` is segment ``k``; B = max_blobs."""
+
+    freq_hz: jax.Array
+    """(B,) float64 peak frequency, Hz (NaN without events)."""
+    power: jax.Array
+    """(B,) float64 power of the signed spectrum |rfft(S - mean S)|^2 at the peak, events^2."""
+    snr: jax.Array
+    """(B,) float64 that power over the median in-band power of the signed spectrum (~1 for noise)."""
+    n_events: jax.Array
+    """(B,) int32 events of the blob inside the binned span."""
+    settings: SpectrumSettings = field(metadata=dict(static=True))
+    """The settings used."""
+
+
+def binned_signal(chunk: EventChunk, segment: jax.Array, settings: SpectrumSettings) -> jax.Array:
+    """Thesis Eq. 4.1 with signed polarity: ``(B, n_bins)`` float64 sums of +1 (ON) / -1 (OFF).
+
+    Args:
+        chunk: padded events (``t_rel`` us).
+        segment: ``(N,)`` int32 blob id per event, 1..B (0 or out of range = ignored).
+        settings: bin layout.
+    """
+    check_chunk("binned_signal", chunk, segment=jnp.asarray(segment))
+    return _binned(chunk, jnp.asarray(segment, jnp.int32), settings)
+
+
+@jax.jit(static_argnames=("settings",))
+def _binned(chunk, segment, settings):
+    s = settings
+    b = chunk.t_rel.astype(jnp.int32) // s.bin_us
+    ok = chunk.valid & (segment >= 1) & (segment <= s.max_blobs) & (chunk.t_rel >= 0) & (b < s.n_bins)
+    flat = jnp.where(ok, (segment - 1) * s.n_bins + b, s.max_blobs * s.n_bins)
+    sign = jnp.where(chunk.p != 0, 1.0, -1.0)
+    sig = jnp.zeros(s.max_blobs * s.n_bins, jnp.float64).at[flat].add(sign, mode="drop")
+    return sig.reshape(s.max_blobs, s.n_bins)
+
+
+def blob_frequency(chunk: EventChunk, segment: jax.Array, settings: SpectrumSettings) -> BlobFrequency:
+    """Dominant blink frequency of each blob from the spectrum of its binned signed events.
+
+    Args:
+        chunk: padded events (``t_rel`` us).
+        segment: ``(N,)`` int32 blob id per event, 1..B (0 = background).
+        settings: static bin layout and search band.
+
+    Returns:
+        :class:`BlobFrequency`.
+    """
+    check_chunk("blob_frequency", chunk, segment=jnp.asarray(segment))
+    return _blob_frequency(chunk, jnp.asarray(segment, jnp.int32), settings)
+
+
+@jax.jit(static_argnames=("settings",))
+def _blob_frequency(chunk, segment, settings):
+    s = settings
+    sig = _binned(chunk, segment, s)
+    n_ev = jax.ops.segment_sum(
+        (chunk.valid & (chunk.t_rel // s.bin_us < s.n_bins)).astype(jnp.int32),
+        jnp.clip(segment, 0, s.max_blobs + 1), num_segments=s.max_blobs + 2)[1:-1]
+    spec = jnp.abs(jnp.fft.rfft(sig - sig.mean(axis=-1, keepdims=True), axis=-1)) ** 2
+    # Spectrum of the circular running sum of S (the on/off state): |S_k|^2 / (2 sin(pi k / n))^2.
+    kk = jnp.arange(spec.shape[-1])
+    gain = 4.0 * jnp.sin(jnp.pi * kk / s.n_bins) ** 2
+    power = jnp.where(kk > 0, spec / jnp.where(kk > 0, gain, 1.0), 0.0)
+    df = 1e6 / (s.bin_us * s.n_bins)
+    freqs = kk * df
+    band = (freqs >= s.min_freq_hz) & (freqs <= s.max_freq_hz)
+    k = jnp.argmax(jnp.where(band, power, -1.0), axis=-1)
+    peak = jnp.take_along_axis(power, k[:, None], -1)[:, 0]
+    nb = power.shape[-1]
+    left = jnp.take_along_axis(power, jnp.maximum(k - 1, 0)[:, None], -1)[:, 0]
+    right = jnp.take_along_axis(power, jnp.minimum(k + 1, nb - 1)[:, None], -1)[:, 0]
+    # Quadratic interpolation of log power (Gaussian-peak estimator) for a sub-bin frequency.
+    la, lb, lc = (jnp.log(jnp.maximum(v, 1e-300)) for v in (left, peak, right))
+    denom = la - 2 * lb + lc
+    inner = (k > 0) & (k < nb - 1)
+    delta = jnp.where(inner & (denom < 0), 0.5 * (la - lc) / jnp.where(denom < 0, denom, -1.0), 0.0)
+    # Power and SNR come from the signed spectrum itself, which is white for random event times
+    # (the running-sum spectrum is not: it rises as 1/f^2 for noise, fine to pick but not to judge).
+    line = jnp.take_along_axis(spec, k[:, None], -1)[:, 0]
+    noise = jnp.nanmedian(jnp.where(band, spec, jnp.nan), axis=-1)
+    has = n_ev > 0
+    freq = jnp.where(has, (k + jnp.clip(delta, -0.5, 0.5)) * df, jnp.nan)
+    snr = jnp.where(has, line / jnp.maximum(noise, 1e-300), jnp.nan)
+    return BlobFrequency(freq, jnp.where(has, line, jnp.nan), snr, n_ev, s)
+
+
+@jax.jit
+def goertzel_power(signal: jax.Array, bin_us, freqs_hz: jax.Array) -> jax.Array:
+    """Goertzel recurrence: power of binned signals at given frequencies.
+
+    ``s[n] = x[n] + 2 cos(w) s[n-1] - s[n-2]``, ``P = s1^2 + s2^2 - 2 cos(w) s1 s2`` with
+    ``w = 2 pi f bin_us 1e-6``; equals ``|sum_n x[n] exp(-i w n)|^2``.
+
+    Args:
+        signal: ``(*, T)`` float binned signals (float64 advised for long T).
+        bin_us: bin width, us.
+        freqs_hz: ``(F,)`` frequencies, Hz.
+
+    Returns:
+        ``(*, F)`` power, in signal units squared.
+    """
+    w = 2.0 * jnp.pi * jnp.asarray(freqs_hz) * (jnp.asarray(bin_us) * 1e-6)
+    coef = (2.0 * jnp.cos(w)).astype(signal.dtype)
+    x = jnp.moveaxis(signal, -1, 0)[..., None]  # (T, *, 1)
+
+    def step(carry, xn):
+        s1, s2 = carry
+        s0 = xn + coef * s1 - s2
+        return (s0, s1), None
+
+    zero = jnp.zeros(signal.shape[:-1] + coef.shape, signal.dtype)
+    (s1, s2), _ = jax.lax.scan(step, (zero, zero), x)
+    return s1 * s1 + s2 * s2 - coef * s1 * s2
+
+
+def tone_bank(chunk: EventChunk, segment: jax.Array, freqs_hz: jax.Array, max_blobs: int):
+    """Exact Fourier power of each blob's signed events at candidate frequencies.
+
+    ``S_b(f) = sum_{i in b} s_i exp(-2 pi i f t_i)`` with ``s_i = +1`` (ON) / ``-1`` (OFF) over
+    the event times themselves (no binning, so tens of kHz cost no more than 10 Hz).
+
+    Args:
+        chunk: padded events (``t_rel`` us).
+        segment: ``(N,)`` int32 blob id per event, 1..max_blobs (0 = background).
+        freqs_hz: ``(F,)`` candidate frequencies, Hz (e.g. the marker's LED frequencies).
+        max_blobs: static number of blobs B.
+
+    Returns:
+        ``(best (B,) int32 index into freqs_hz, coherence (B, F) = |S|^2 / n^2 in [0, 1],
+        snr (B, F) = |S|^2 / n)`` with n the blob's events; ``snr`` is about 1 for random
+        timing and n for a perfect square wave. Rows without events are 0 (best 0).
+    """
+    check_chunk("tone_bank", chunk, segment=jnp.asarray(segment))
+    freqs_hz = jnp.asarray(freqs_hz, jnp.float64)
+    if freqs_hz.ndim != 1:
+        raise ValueError(f"tone_bank: freqs_hz must have shape (F,), got {freqs_hz.shape}")
+    return _tone_bank(chunk, jnp.asarray(segment, jnp.int32), freqs_hz, int(max_blobs))
+
+
+@partial(jax.jit, static_argnums=(3,))
+def _tone_bank(chunk, segment, freqs_hz, max_blobs):
+    ok = chunk.valid & (segment >= 1) & (segment <= max_blobs)
+    seg = jnp.where(ok, segment, 0)
+    sign = jnp.where(ok, jnp.where(chunk.p != 0, 1.0, -1.0), 0.0)
+    # Phase in cycles reduced modulo 1 in float64 before the trig (t up to 2^31 us).
+    cycles = jnp.mod(chunk.t_rel.astype(jnp.float64)[:, None] * (jnp.asarray(freqs_hz, jnp.float64) * 1e-6), 1.0)
+    ang = 2.0 * jnp.pi * cycles
+    re = jax.ops.segment_sum(sign[:, None] * jnp.cos(ang), seg, num_segments=max_blobs + 1)[1:]
+    im = jax.ops.segment_sum(sign[:, None] * jnp.sin(ang), seg, num_segments=max_blobs + 1)[1:]
+    n = jax.ops.segment_sum(ok.astype(jnp.float64), seg, num_segments=max_blobs + 1)[1:, None]
+    pw = re * re + im * im
+    nn = jnp.maximum(n, 1.0)
+    return jnp.argmax(pw, axis=-1).astype(jnp.int32), pw / (nn * nn), pw / nn
