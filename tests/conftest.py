@@ -1,6 +1,7 @@
 """Shared test set-up: float64 on (kernels enable it too), one fresh RNG per test."""
 
 import os
+import zlib
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -15,5 +16,5 @@ jax.config.update("jax_enable_x64", True)
 @pytest.fixture
 def rng(request) -> np.random.Generator:
     """A generator seeded from the test's name: fresh per test, reproducible per run."""
-    seed = abs(hash(request.node.nodeid)) % (2**32)
+    seed = zlib.crc32(request.node.nodeid.encode())  # hash() is salted per process
     return np.random.default_rng(seed)

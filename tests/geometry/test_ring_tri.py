@@ -1,0 +1,149 @@
+"""Ring-marker methods on exact synthetic projections; triangulation against OpenCV; so3 against scipy."""
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from evproc.kernels import so3
+from evproc.kernels.ring_conic import (
+    circle_pose_from_conic,
+    fit_ellipse,
+    roll_pitch_from_normal,
+    select_by_prior,
+)
+from evproc.kernels.ring_papers import KeyPoints, key_points_from_conic, papers_ring_pose
+from evproc.kernels.triangulation import (
+    reprojection_residual_rad,
+    stereo_depth_from_disparity,
+    triangulate_dlt,
+    triangulate_midpoint,
+)
+
+
+def _ring(centre, normal, radius, n=64):
+    normal = normal / np.linalg.norm(normal)
+    u = np.cross(normal, [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return centre + radius * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
+
+
+def test_ring_exact_pose_from_conic(rng):
+    for _ in range(5):
+        centre = np.array([*rng.uniform(-1, 1, 2), rng.uniform(3, 10)])
+        normal = rng.normal(size=3)
+        normal *= -np.sign(normal @ centre)  # facing the camera
+        normal /= np.linalg.norm(normal)
+        P = _ring(centre, normal, 0.305)
+        xy = P[:, :2] / P[:, 2:]
+        conic, valid = fit_ellipse(xy[None], np.ones((1, len(xy)), bool))
+        assert bool(valid[0])
+        cs, ns, ok = circle_pose_from_conic(conic, 0.305)
+        c, n, v, _ = select_by_prior(cs, ns, ok, normal[None])
+        np.testing.assert_allclose(np.asarray(c)[0], centre, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(n)[0], normal, atol=1e-9)
+
+
+def test_fit_ellipse_matches_opencv_and_masks(rng):
+    t = rng.uniform(0, 2 * np.pi, 200)
+    pts = np.stack([300 + 80 * np.cos(t) * np.cos(0.3) - 30 * np.sin(t) * np.sin(0.3),
+                    200 + 80 * np.cos(t) * np.sin(0.3) + 30 * np.sin(t) * np.cos(0.3)], -1)
+    pts_noisy = pts + rng.normal(scale=0.3, size=pts.shape)
+    mask = np.ones(200, bool)
+    mask[150:] = False
+    pts_noisy[150:] = 1e4  # masked garbage
+    conic, valid = fit_ellipse(pts_noisy[None], mask[None])
+    (cx, cy), (w, h), ang = cv2.fitEllipse(pts_noisy[:150].astype(np.float32))
+    from evproc.kernels.ring_conic import ellipse_parameters
+
+    centre, axes, _ = ellipse_parameters(conic)
+    np.testing.assert_allclose(np.asarray(centre)[0], [cx, cy], atol=0.5)
+    np.testing.assert_allclose(np.sort(np.asarray(axes)[0]), np.sort([w / 2, h / 2]), atol=0.5)
+
+
+def _papers_setup(roll_rad, pitch_rad=0.0):
+    """A level camera (640x480, 60x45 deg FOV) looking at a ring 8 m ahead and 1 m up."""
+    W, H, hfov, vfov = 640, 480, np.radians(60), np.radians(45)
+    fx, fy = W / 2 / np.tan(hfov / 2), H / 2 / np.tan(vfov / 2)
+    cu, cv = (W - 1) / 2, (H - 1) / 2
+    R = so3.from_roll_pitch_yaw(np.array([roll_rad, pitch_rad, 0.0]))
+    normal_flu = np.asarray(R) @ np.array([0, 0, 1.0])
+    R_cam_flu = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0.0]])
+    centre = np.array([0.4, -1.0, 8.0])
+    P = _ring(centre, R_cam_flu @ normal_flu, 0.305, 720)
+    uv = np.stack([fx * P[:, 0] / P[:, 2] + cu, fy * P[:, 1] / P[:, 2] + cv], -1)
+    conic, _ = fit_ellipse(uv[None], np.ones((1, len(uv)), bool))
+    return dict(width_px=W, height_px=H, hfov_rad=hfov, vfov_rad=vfov, diameter_m=0.61), conic, centre
+
+
+def test_papers_method_equations_and_degradation_with_roll():
+    geo, conic, centre = _papers_setup(0.0)
+    kp = key_points_from_conic(conic)
+    out = papers_ring_pose(kp, **geo)
+    # Literal eq. (1)-(7) recomputed here.
+    X_L, X_R = float(kp.u_left[0]) - 319.5, float(kp.u_right[0]) - 319.5
+    X_O = (X_L + X_R) / 2
+    tan_phi = 2 * X_O * np.tan(geo["hfov_rad"] / 2) / 640
+    rho = np.sqrt((0.305 * X_O / abs(X_O - X_R)) ** 2 * (1 + 1 / tan_phi**2))
+    np.testing.assert_allclose(float(out.rho_m[0]), rho, rtol=1e-12)
+    assert abs(float(out.rho_m[0]) - np.linalg.norm(centre)) < 0.05 * np.linalg.norm(centre)
+    assert abs(float(out.roll_rad[0])) < 0.02  # off-axis perspective tilts the ellipse slightly
+    errs = []
+    for roll in np.radians([5, 15, 30]):
+        geo, conic, _ = _papers_setup(roll)
+        est = papers_ring_pose(key_points_from_conic(conic), **geo)
+        errs.append(abs(float(est.roll_rad[0]) - roll))
+    assert errs[0] < errs[1] < errs[2]  # leftmost/rightmost points drift from the major axis with roll
+    with_corr = papers_ring_pose(key_points_from_conic(conic, chord_at_center=True), **geo, roll_correction=True)
+    assert np.isfinite(float(with_corr.pitch_rad[0]))
+
+
+def test_roll_pitch_from_normal_inverts_rpy(rng):
+    rpy = np.array([0.2, -0.3, 0.0])
+    R = np.asarray(so3.from_roll_pitch_yaw(rpy))
+    n_cam = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0.0]]) @ R[:, 2]
+    roll, pitch = roll_pitch_from_normal(n_cam)
+    np.testing.assert_allclose([float(roll), float(pitch)], rpy[:2], atol=1e-12)
+
+
+def test_so3_against_scipy(rng):
+    rv = Rotation.random(50, random_state=1).as_rotvec()
+    R = np.asarray(so3.exp(rv))
+    np.testing.assert_allclose(R, Rotation.from_rotvec(rv).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(so3.log(R)), rv, atol=1e-9)
+    q = np.asarray(so3.from_matrix(R))
+    ref = Rotation.from_matrix(R).as_quat()
+    ref *= np.sign(ref[:, 3:])
+    np.testing.assert_allclose(q, ref, atol=1e-12)
+    rpy = np.asarray(so3.roll_pitch_yaw(R))
+    np.testing.assert_allclose(rpy, Rotation.from_matrix(R).as_euler("ZYX")[:, ::-1], atol=1e-9)
+
+
+def test_triangulation_against_opencv(rng):
+    B = 20
+    Rs = Rotation.random(B * 2, random_state=3).as_matrix().reshape(B, 2, 3, 3) * 0 + np.eye(3)
+    t = np.zeros((B, 2, 3))
+    t[:, 1, 0] = -0.3  # stereo baseline 0.3 m along x
+    X = np.c_[rng.uniform(-1, 1, (B, 2)), rng.uniform(2, 10, B)]
+    q = np.einsum("bkij,bj->bki", Rs, X) + t
+    b = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    Xd, vd = triangulate_dlt(b, Rs, t)
+    Xm, vm = triangulate_midpoint(b, Rs, t)
+    np.testing.assert_allclose(np.asarray(Xd), X, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(Xm), X, atol=1e-9)
+    assert np.asarray(vd).all() and np.asarray(vm).all()
+    noisy = b + rng.normal(scale=1e-4, size=b.shape)
+    Xd, _ = triangulate_dlt(noisy, Rs, t)
+    P0 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P1 = np.hstack([np.eye(3), t[0, 1][:, None]])
+    for i in range(3):
+        x0 = noisy[i, 0, :2] / noisy[i, 0, 2]
+        x1 = noisy[i, 1, :2] / noisy[i, 1, 2]
+        h = cv2.triangulatePoints(P0, P1, x0[:, None], x1[:, None])[:, 0]
+        np.testing.assert_allclose(np.asarray(Xd)[i], h[:3] / h[3], rtol=1e-3)
+    assert float(reprojection_residual_rad(Xd, noisy, Rs, t).max()) < 1e-3
+    # Disparity formula: Z = f B / d on the same rectified pair (f = 1 in normalized units).
+    d = b[:, 0, 0] / b[:, 0, 2] - b[:, 1, 0] / b[:, 1, 2]
+    np.testing.assert_allclose(np.asarray(stereo_depth_from_disparity(d, 1.0, 0.3)), X[:, 2], rtol=1e-12)
