@@ -74,7 +74,14 @@ def fit_ellipse(points: Array, mask: Array) -> tuple[Array, Array]:
     M = Linv @ C1 @ jnp.swapaxes(Linv, -1, -2)
     mu, vecs = jnp.linalg.eigh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
     b = vecs[..., :, -1]  # the single positive eigenvalue is the largest
-    a1 = jnp.einsum("...ji,...j->...i", Linv, b)  # a1 = L^-T b
+    a1_fitz = jnp.einsum("...ji,...j->...i", Linv, b)  # a1 = L^-T b
+    # On (near-)exact data S_r is singular and the ridge above limits the Cholesky route to ~1e-5
+    # relative accuracy; there the conic is S_r's null vector, which eigh gives to machine precision.
+    # Both solve the same problem when the residual vanishes, so switch on S_r's conditioning.
+    lam, V = jnp.linalg.eigh(S1 + S2 @ T)
+    null = V[..., :, 0]
+    exact = lam[..., 0] <= jnp.sqrt(tiny) * jnp.maximum(lam[..., -1], jnp.finfo(points.dtype).tiny)
+    a1 = jnp.where(exact[..., None], null, a1_fitz)
     a2 = jnp.einsum("...ij,...j->...i", T, a1)
     conic_n = jnp.concatenate([a1, a2], -1)
     # Undo the normalization p = (u - mean) / scale:  C_u = H^T C_p H.
