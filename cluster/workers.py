@@ -1,0 +1,88 @@
+"""Worker process environment for JAX/numba/numpy tasks under dask.distributed.
+
+Why each setting (see docs/cluster.md):
+- Start method ``spawn``: a forked child inherits JAX's/XLA's threads and locks in an unknown
+  state and can deadlock; spawn (dask's default, asserted here) starts a clean interpreter.
+- One compute thread per worker process: dask parallelises over processes; XLA's Eigen pool,
+  OpenBLAS, MKL, OpenMP and numba would otherwise each start one thread per core in every
+  worker and oversubscribe the machine. The variables must be set before numpy/jax are
+  imported in the worker, which ``distributed.nanny.pre-spawn-environ`` guarantees.
+- GPU: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` stops each worker grabbing 75 % of the device,
+  and ``XLA_PYTHON_CLIENT_MEM_FRACTION`` bounds what it may take when several share one GPU.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import dask
+
+from evproc.errors import ClusterError
+
+
+@dataclass(frozen=True)
+class WorkerSettings:
+    """Process environment of each dask worker."""
+
+    threads: int = 1
+    """Compute threads per worker process (BLAS, OpenMP, numba, XLA intra-op), threads."""
+    gpu: bool = False
+    """Whether workers run JAX on a GPU (sets XLA client memory variables)."""
+    gpu_mem_fraction: float | None = None
+    """Fraction of GPU memory one worker may use, 0-1; None: 1 / workers per GPU left to XLA."""
+
+
+def worker_environment(settings: WorkerSettings | None = None) -> dict[str, str]:
+    """Environment variables for worker processes (strings, ready for ``os.environ``)."""
+    s = settings or WorkerSettings()
+    if not isinstance(s.threads, int) or s.threads < 1:
+        raise ClusterError(f"workers: threads must be a positive integer, got {s.threads!r}")
+    n = str(s.threads)
+    env = {
+        "OMP_NUM_THREADS": n,
+        "OPENBLAS_NUM_THREADS": n,
+        "MKL_NUM_THREADS": n,
+        "NUMBA_NUM_THREADS": n,
+        "XLA_FLAGS": _xla_flags(s.threads),
+    }
+    if s.gpu:
+        env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+        if s.gpu_mem_fraction is not None:
+            if not 0.0 < s.gpu_mem_fraction <= 1.0:
+                raise ClusterError(f"workers: gpu_mem_fraction must be in (0, 1], got {s.gpu_mem_fraction!r}")
+            env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{s.gpu_mem_fraction:.3f}"
+    else:
+        env.setdefault("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))
+    return env
+
+
+def _xla_flags(threads: int) -> str:
+    # Keep flags the user already set (e.g. a device count for tests), replace only ours.
+    ours = ("--xla_cpu_multi_thread_eigen", "intra_op_parallelism_threads")
+    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(ours)]
+    multi = "true" if threads > 1 else "false"
+    return " ".join(kept + [f"--xla_cpu_multi_thread_eigen={multi}", f"intra_op_parallelism_threads={threads}"])
+
+
+def dask_config(settings: WorkerSettings | None = None) -> dict[str, object]:
+    """dask config for local clusters: spawn start method and the worker environment pre-spawn."""
+    return {
+        "distributed.worker.multiprocessing-method": "spawn",
+        "distributed.nanny.pre-spawn-environ": worker_environment(settings),
+    }
+
+
+def check_start_method() -> None:
+    """Raise ClusterError if dask is configured to fork workers (unsafe with JAX threads)."""
+    method = dask.config.get("distributed.worker.multiprocessing-method", "spawn")
+    if method == "fork":
+        raise ClusterError(
+            "workers: distributed.worker.multiprocessing-method is 'fork', which can deadlock JAX; "
+            "use 'spawn' or 'forkserver'"
+        )
+
+
+def shell_exports(settings: WorkerSettings | None = None) -> str:
+    """``export NAME=value`` lines to put before ``dask worker`` on a remote machine."""
+    return "\n".join(f"export {k}='{v}'" for k, v in sorted(worker_environment(settings).items()))

@@ -1,0 +1,93 @@
+"""``evproc run``: run a localization pipeline from a YAML config/manifest or from flags."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from evproc.config import is_manifest, load_manifest, load_run_config, run_config_from_dict
+from evproc.errors import ConfigError
+
+COMMAND = "run"
+HELP = "run a localization pipeline over recordings (config file, manifest, or flags)"
+DESCRIPTION = (
+    "Run the ring, constellation or stereo pipeline chunk by chunk, on a local dask cluster or "
+    "an existing one (--scheduler). Writes poses.parquet, poses.tum, detections.zarr and run.json "
+    "into the output folder; an interrupted run resumes from OUT/chunks/."
+)
+ORDER = 30
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", nargs="?", type=Path, help="run config or dataset manifest (YAML)")
+    parser.add_argument("--recording", type=Path, help="event store (.zarr) of a monocular run")
+    parser.add_argument("--camera", type=Path, help="camera calibration file (Kalibr/OpenCV/OCamCalib)")
+    parser.add_argument("--camera-name", help="camera of a camchain (default: the first)")
+    parser.add_argument("--marker", type=Path, help="marker.yaml")
+    parser.add_argument("--camera-pose", type=Path, help="camera_pose.yaml (gravity prior of the ring pipeline)")
+    parser.add_argument("-o", "--output", type=Path, help="output folder")
+    parser.add_argument("--pipeline", choices=["ring", "constellation", "stereo"], help="pipeline to run")
+    parser.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--workers", type=int, help="local worker processes (0: run in this process)")
+    parser.add_argument("--chunk-s", type=float, help="chunk length, s (default: from the event rate)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _flags_to_dict(args: argparse.Namespace) -> dict:
+    data: dict = {}
+    for key in ("recording", "camera", "camera_name", "marker", "camera_pose", "output", "pipeline"):
+        value = getattr(args, key)
+        if value is not None:
+            data[key] = str(value) if isinstance(value, Path) else value
+    return data
+
+
+def _apply_overrides(config, args: argparse.Namespace):
+    schedule = config.schedule
+    if args.scheduler is not None:
+        schedule = replace(schedule, scheduler=args.scheduler)
+    if args.workers is not None:
+        schedule = replace(schedule, n_workers=args.workers)
+    if args.no_progress:
+        schedule = replace(schedule, progress=False)
+    partition = replace(config.partition, chunk_s=args.chunk_s) if args.chunk_s is not None else config.partition
+    return replace(config, schedule=schedule, partition=partition,
+                   overwrite=config.overwrite or args.overwrite)
+
+
+def run(args: argparse.Namespace) -> int:
+    from evproc.run import run as run_pipeline
+
+    flags = _flags_to_dict(args)
+    if args.config is not None:
+        if is_manifest(args.config):
+            if flags:
+                raise ConfigError(f"run: a manifest takes no --{next(iter(flags)).replace('_', '-')}")
+            configs = load_manifest(args.config)
+        else:
+            base = load_run_config(args.config)
+            configs = [base if not flags else _merge_flags(args.config, flags)]
+    else:
+        missing = [f"--{k}" for k in ("recording", "camera", "output") if k not in flags]
+        if missing:
+            raise ConfigError(f"run: give a CONFIG.yaml or {', '.join(missing)}")
+        configs = [run_config_from_dict(flags, Path.cwd())]
+    for config in configs:
+        result = run_pipeline(config=_apply_overrides(config, args))
+        print(f"{result.output}: {result.n_poses} poses in {result.n_windows} windows "
+              f"({result.n_gated} gated), {result.n_blobs} detections, {result.seconds:.1f} s "
+              f"[{result.schedule.n_computed} chunks computed, {result.schedule.n_skipped} resumed, "
+              f"{result.schedule.where}]")
+    return 0
+
+
+def _merge_flags(path: Path, flags: dict):
+    import yaml
+
+    data = yaml.safe_load(path.read_text()) or {}
+    base = path.parent.resolve()
+    data.update({k: str(Path.cwd() / v) if k in ("recording", "camera", "marker", "camera_pose", "output")
+                 and not Path(v).is_absolute() else v for k, v in flags.items()})
+    return run_config_from_dict(data, base)

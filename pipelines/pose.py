@@ -1,0 +1,176 @@
+"""Pose of the LED constellation from identified blob centroids: P3P with 3 LEDs, PnP with 4+.
+
+Bearings come from the camera model (``unproject``, so fisheye lenses work). Hypotheses are the
+P3P solutions (``evproc.kernels.p3p``, Ding et al. 2023) of every LED triple; each is scored by
+the RMS reprojection residual over all identified LEDs, after rejecting poses that put an LED
+behind the camera or turn an LED's emission axis away from it (a Lambertian LED facing away
+emits nothing towards the camera, thesis Sec. 3.1). With 4+ LEDs the best hypothesis is refined
+by Levenberg-Marquardt on the bearing sphere (:func:`refine_pose`). With exactly 3 LEDs P3P's
+solutions all reproject exactly; the visibility test usually leaves one, otherwise the pose is
+flagged ambiguous (the thesis's P3P ambiguity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+
+from evproc.kernels.camera import Camera, project, unproject
+from evproc.kernels.p3p import p3p
+from evproc.pipelines.settings import PoseSettings
+from evproc.pipelines.temporal import FLAG_AMBIGUOUS
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Body pose in the camera frame: p_cam = R_cam_body p_body + t_cam_body."""
+
+    R_cam_body: np.ndarray
+    """(3, 3) rotation."""
+    t_cam_body: np.ndarray
+    """(3,) body origin in the camera frame, m."""
+    residual_px: float
+    """RMS reprojection residual over the LEDs used, px."""
+    n_leds: int
+    """LEDs used."""
+    ambiguous: bool
+    """Another pose explains the blobs about as well."""
+
+    def as_row(self) -> dict[str, object]:
+        qx, qy, qz, qw = matrix_to_quaternion(self.R_cam_body)
+        x, y, z = (float(v) for v in self.t_cam_body)
+        return dict(x_m=x, y_m=y, z_m=z, distance_m=float(np.linalg.norm(self.t_cam_body)), qx=qx, qy=qy,
+                    qz=qz, qw=qw, n_leds=self.n_leds, residual_px=self.residual_px,
+                    flags=int(FLAG_AMBIGUOUS) if self.ambiguous else 0, valid=True)
+
+
+def matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Hamilton quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method)."""
+    m = np.asarray(R, dtype=np.float64)
+    tr = np.trace(m)
+    cands = np.array([tr, m[0, 0], m[1, 1], m[2, 2]])
+    k = int(np.argmax(cands))
+    if k == 0:
+        w = 0.5 * np.sqrt(1.0 + tr)
+        x, y, z = (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w)
+    elif k == 1:
+        x = 0.5 * np.sqrt(1.0 + 2 * m[0, 0] - tr)
+        w, y, z = (m[2, 1] - m[1, 2]) / (4 * x), (m[0, 1] + m[1, 0]) / (4 * x), (m[0, 2] + m[2, 0]) / (4 * x)
+    elif k == 2:
+        y = 0.5 * np.sqrt(1.0 + 2 * m[1, 1] - tr)
+        w, x, z = (m[0, 2] - m[2, 0]) / (4 * y), (m[0, 1] + m[1, 0]) / (4 * y), (m[1, 2] + m[2, 1]) / (4 * y)
+    else:
+        z = 0.5 * np.sqrt(1.0 + 2 * m[2, 2] - tr)
+        w, x, y = (m[1, 0] - m[0, 1]) / (4 * z), (m[0, 2] + m[2, 0]) / (4 * z), (m[1, 2] + m[2, 1]) / (4 * z)
+    q = np.array([x, y, z, w])
+    q = q if w >= 0 else -q
+    return tuple(float(v) for v in q / np.linalg.norm(q))
+
+
+def _hypotheses(bearings: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All valid P3P solutions over LED triples: R (H, 3, 3), t (H, 3)."""
+    triples = np.array(list(combinations(range(len(points)), 3)))
+    R, t, ok = p3p(bearings[triples], points[triples])
+    R, t, ok = np.asarray(R).reshape(-1, 3, 3), np.asarray(t).reshape(-1, 3), np.asarray(ok).reshape(-1)
+    return R[ok], t[ok]
+
+
+def _scores(camera: Camera, R, t, pixels, points, normals, min_facing_cos: float):
+    """(rms (H,) px, plausible (H,) bool, facing (H,) mean cosine) of pose hypotheses.
+
+    Plausible: every LED in front of the camera, projecting inside the model's domain, and its
+    emission axis turned towards the camera by a cosine >= min_facing_cos.
+    """
+    p_cam = np.einsum("hij,nj->hni", R, points) + t[:, None, :]
+    uv, ok = project(camera, p_cam)
+    uv, ok = np.asarray(uv), np.asarray(ok)
+    n_cam = np.einsum("hij,nj->hni", R, normals)
+    cos = np.einsum("hni,hni->hn", n_cam, -p_cam) / np.maximum(np.linalg.norm(p_cam, axis=-1), 1e-12)
+    plausible = np.all(ok & (p_cam[..., 2] > 0) & (cos >= min_facing_cos), axis=1)
+    rms = np.sqrt(np.mean(np.sum((uv - pixels[None]) ** 2, axis=-1), axis=1))
+    return np.where(np.isfinite(rms), rms, np.inf), plausible, cos.mean(axis=1)
+
+
+def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation matrix of a rotation vector (3,)."""
+    th = float(np.linalg.norm(w))
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-12:
+        return np.eye(3) + k
+    return np.eye(3) + np.sin(th) / th * k + (1 - np.cos(th)) / th**2 * (k @ k)
+
+
+def _bearing_residuals(R, t, bearings, points) -> np.ndarray:
+    """(2n,) angular residuals: predicted unit rays minus observed, in each observed ray's tangent plane."""
+    p = points @ R.T + t
+    u = p / np.linalg.norm(p, axis=1, keepdims=True)
+    e1 = np.cross(bearings, np.where(np.abs(bearings[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(bearings, e1)
+    return np.concatenate([np.sum(u * e1, axis=1), np.sum(u * e2, axis=1)])
+
+
+def refine_pose(R, t, bearings, points, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on the bearing-sphere residuals (fisheye-safe), n >= 4 points.
+
+    Parameters: a left rotation increment (R <- exp(w) R) and t; a forward-difference Jacobian
+    (6 columns, a handful of points) keeps it short; the step is accepted only if it lowers the cost.
+    """
+    lam = 1e-6
+    r = _bearing_residuals(R, t, bearings, points)
+    for _ in range(iterations):
+        eps = 1e-7
+        jac = np.empty((r.size, 6))
+        for j in range(6):
+            d = np.zeros(6)
+            d[j] = eps
+            jac[:, j] = (_bearing_residuals(_rotvec_matrix(d[:3]) @ R, t + d[3:], bearings, points) - r) / eps
+        a = jac.T @ jac
+        step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), jac.T @ r)
+        R_new, t_new = _rotvec_matrix(step[:3]) @ R, t + step[3:]
+        r_new = _bearing_residuals(R_new, t_new, bearings, points)
+        if r_new @ r_new < r @ r:
+            R, t, r, lam = R_new, t_new, r_new, lam * 0.3
+        else:
+            lam *= 10.0
+    return R, t
+
+
+def solve_constellation(camera: Camera, pixels: np.ndarray, points_body: np.ndarray, normals_body: np.ndarray,
+                        settings: PoseSettings) -> Pose | None:
+    """Best pose from (n, 2) identified centroids (px) and their (n, 3) LED positions/normals, n >= 3.
+
+    None when no hypothesis passes the visibility test or the residual exceeds max_residual_px.
+    """
+    pixels = np.asarray(pixels, dtype=np.float64)
+    bearings, ok = unproject(camera, pixels)
+    bearings = np.asarray(bearings)
+    if not np.all(np.asarray(ok)):
+        return None
+    R, t = _hypotheses(bearings, points_body)
+    if len(R) == 0:
+        return None
+    rms, plausible, facing = _scores(camera, R, t, pixels, points_body, normals_body, settings.min_facing_cos)
+    if not plausible.any():
+        return None
+    # With 3 LEDs every P3P root reprojects exactly: rank by how squarely the LEDs face the camera.
+    # With 4+, the extra LEDs decide: rank by residual.
+    key = -facing if len(points_body) == 3 else rms
+    key = np.where(plausible, key, np.inf)
+    best = int(np.argmin(key))
+    Rb, tb = R[best], t[best]
+    if len(points_body) >= 4:
+        Rb, tb = refine_pose(Rb, tb, bearings, points_body, settings.pnp_iterations)
+        rms_b = float(_scores(camera, Rb[None], tb[None], pixels, points_body, normals_body, -1.0)[0][0])
+    else:
+        rms_b = float(rms[best])
+    if not rms_b <= settings.max_residual_px:
+        return None
+    distinct = plausible & (np.linalg.norm(t - tb, axis=1) > 0.05 * max(float(np.linalg.norm(tb)), 1e-9))
+    if len(points_body) == 3:
+        ambiguous = bool(distinct.any())
+    else:
+        ambiguous = bool(np.any(rms[distinct] <= settings.ambiguity_ratio * rms_b + 0.5))
+    return Pose(Rb, tb, rms_b, len(points_body), ambiguous)

@@ -1,0 +1,180 @@
+"""Ring-marker pipeline (ring-marker-localization*.txt): one pose per output window.
+
+Per window of ``window_frames`` binary event frames of ``frame_us`` (papers: 20 x 4 ms):
+1. temporal band-pass (Algorithm 1 lines 1-8): a pixel with n events in W frames blinks at
+   ``f = N n / (2 W)`` Hz; keep pixels with ``f_lo_hz <= f <= f_hi_hz``;
+2. clean-up (Algorithm 1 lines 11-12, Sec. III-B): median filter, erosion, dilation, which also
+   closes the gaps between the ring's LEDs so the ring is one component;
+3. the largest component (8-connected) is the ring; its band-passed pixels are the ring pixels;
+4. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
+   roll/pitch by eq. (9)-(15) (``method: papers``), or an ellipse fitted to the ring pixels ->
+   exact circle pose from the conic with the known diameter (``method: conic``), the two-fold
+   ambiguity resolved by the normal closest to ``prior_normal_cam``;
+The papers' post-processing that drops detections jumping too far from the previous one is the
+outlier gate of :mod:`evproc.pipelines.temporal`, applied after the chunks are merged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from evproc.errors import PipelineError
+from evproc.events import Events
+from evproc.kernels._static import bucket_size, pad_events
+from evproc.kernels.bandpass import BandpassSettings, band_pass
+from evproc.kernels.camera import Camera
+from evproc.kernels.components import LabelSettings, component_stats, label_pixels
+from evproc.kernels.counting import CountSettings, count_windows, dense_mask
+from evproc.kernels.morphology import MorphologySettings, clean_mask
+from evproc.pipelines.settings import RingSettings
+from evproc.pipelines.windows import build_table, empty_pose_row, iter_window_events, steps_us
+
+
+@dataclass(frozen=True)
+class RingModel:
+    """Camera and ring geometry."""
+
+    camera: Camera
+    """Camera model of the recording."""
+    diameter_m: float
+    """Ring diameter, m."""
+    freq_hz: float
+    """Ring blink frequency, Hz."""
+    normal_body: np.ndarray
+    """(3,) ring-plane normal in the body frame."""
+    center_body_m: np.ndarray
+    """(3,) ring centre in the body frame, m."""
+
+
+def model_from_marker(camera: Camera, marker) -> RingModel:
+    """The ring of a ``ring`` marker (evproc.sim.marker.Marker)."""
+    ring = marker.ring
+    return RingModel(camera=camera, diameter_m=float(ring.diameter_m), freq_hz=float(ring.freq_hz),
+                     normal_body=np.asarray(ring.normal, float), center_body_m=np.asarray(ring.center_m, float))
+
+
+def window_us_step(settings: RingSettings) -> tuple[int, int]:
+    """(window_us, step_us) of the output grid."""
+    return settings.frame_us * settings.window_frames, steps_us(settings.output_hz, "ring")
+
+
+def validate(settings: RingSettings, model: RingModel) -> None:
+    """Raise PipelineError on settings that cannot see this ring."""
+    s = settings
+    window_us, _ = window_us_step(s)
+    if s.frame_us <= 0 or s.window_frames <= 0:
+        raise PipelineError(f"ring.frame_us and ring.window_frames must be > 0, got {s.frame_us}, {s.window_frames}")
+    if not s.f_lo_hz < model.freq_hz < s.f_hi_hz:
+        raise PipelineError(f"ring: the ring blinks at {model.freq_hz} Hz, outside the band "
+                            f"[{s.f_lo_hz}, {s.f_hi_hz}] Hz")
+    # Binary frames must resolve every edge: a frame shorter than half a period (papers: sample at
+    # >= 4x the blink rate, ring-marker-localization.txt Sec. III-A).
+    if s.frame_us * 4 * model.freq_hz > 1e6 * 1.0001:
+        raise PipelineError(f"ring.frame_us {s.frame_us} us is longer than a quarter period of the "
+                            f"{model.freq_hz} Hz ring")
+    if window_us * model.freq_hz * 1e-6 < 1:
+        raise PipelineError(f"ring: a window of {window_us} us holds less than one ring period")
+    prior = np.asarray(s.prior_normal_cam, dtype=np.float64)
+    if prior.shape != (3,) or not np.linalg.norm(prior) > 0:
+        raise PipelineError(f"ring.prior_normal_cam must be a non-zero 3-vector, got {s.prior_normal_cam!r}")
+    if s.method not in ("conic", "papers"):
+        raise PipelineError(f"ring.method must be 'conic' or 'papers', got {s.method!r}")
+
+
+@dataclass(frozen=True)
+class RingDetection:
+    """The ring found in one window."""
+
+    pixels_xy: np.ndarray
+    """(n, 2) band-passed ring pixels (x column, y row), px."""
+    left: np.ndarray
+    """(2,) X_L: leftmost ring pixel, px."""
+    right: np.ndarray
+    """(2,) X_R: rightmost ring pixel, px."""
+    top: np.ndarray
+    """(2,) Y_T: topmost ring pixel, px."""
+    bottom: np.ndarray
+    """(2,) Y_B: bottommost ring pixel, px."""
+    centroid_xy: np.ndarray
+    """(2,) event-weighted centroid of the ring pixels, px."""
+    area_px: int
+    """Cleaned component area, px."""
+    n_events: int
+    """Binary-frame counts summed over the ring pixels in the window."""
+    blink_hz: float
+    """Mean blink rate of the ring pixels, f = N n / (2 W), Hz."""
+
+
+def detect_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> RingDetection | None:
+    """Band-pass -> clean-up -> largest component -> ring pixels and key points (None if none)."""
+    s, cam = settings, model.camera
+    w, h = cam.width, cam.height
+    window_us, _ = window_us_step(s)
+    chunk = pad_events(ev.t - t0_us, ev.x, ev.y, ev.p, min_size=s.min_bucket_events)
+    counts = count_windows(chunk, CountSettings.from_frames(w, h, frame_us=s.frame_us, window_frames=s.window_frames,
+                                                            n_windows=1, max_pixels=s.max_pixels, frame_binary=True))
+    passed = band_pass(counts.both[0], window_us, BandpassSettings(f_lo_hz=s.f_lo_hz, f_hi_hz=s.f_hi_hz))
+    passed = passed & counts.valid
+    dense = dense_mask(passed[None], counts.pixel_ids, w, h)
+    cleaned = np.asarray(clean_mask(dense, MorphologySettings(median_px=s.median_px, erosion_px=s.erosion_px,
+                                                              dilation_px=s.dilation_px)))[0]
+    ids = np.flatnonzero(cleaned.reshape(-1)).astype(np.int32)
+    if ids.size < s.min_area_px:
+        return None
+    size = bucket_size(ids.size, min_size=s.max_pixels)
+    padded = np.full(size, w * h, np.int32)
+    padded[:ids.size] = ids
+    lab = label_pixels(padded, padded < w * h, w, h, LabelSettings(connectivity=8, max_components=s.max_components))
+    labels = np.asarray(lab.labels)[:ids.size]
+    stats = component_stats(padded, lab.labels, jnp.ones(size, jnp.int32), w, h, s.max_components)
+    area = np.asarray(stats.area_px)
+    k = int(np.argmax(area))
+    if area[k] < s.min_area_px:
+        return None
+    in_ring = np.zeros(w * h, bool)
+    in_ring[ids[labels == k + 1]] = True
+    # Ring pixels: band-passed active pixels inside the cleaned ring component (dilation only joins them).
+    act = np.asarray(counts.pixel_ids)
+    pas = np.asarray(passed)
+    sel = pas & (act < w * h)
+    sel[sel] = in_ring[act[sel]]
+    pix = act[sel]
+    if pix.size < 5:
+        return None
+    weights = np.asarray(counts.both[0])[sel].astype(np.float64)
+    x, y = (pix % w).astype(np.float64), (pix // w).astype(np.float64)
+    xy = np.stack([x, y], axis=1)
+    # Extreme points with the kernels' tie-break (components.py): smaller other coordinate wins.
+    left = xy[np.lexsort((y, x))[0]]
+    right = xy[np.lexsort((y, -x))[0]]
+    top = xy[np.lexsort((x, y))[0]]
+    bottom = xy[np.lexsort((x, -y))[0]]
+    return RingDetection(xy, left, right, top, bottom, np.average(xy, axis=0, weights=weights), int(area[k]),
+                         int(weights.sum()), float(weights.mean() * 1e6 / (2 * window_us)))
+
+
+def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: RingSettings,
+                  model: RingModel) -> dict[str, np.ndarray]:
+    """Poses and ring detections of the windows ``t0_us + k * step_us``, k < n_windows."""
+    from evproc.pipelines.ring_pose import ring_pose
+
+    window_us, step_us = window_us_step(settings)
+    pose_rows, blob_rows = [], []
+    for _, t0, ev in iter_window_events(events, t0_us=t0_us, n_windows=n_windows, window_us=window_us,
+                                        step_us=step_us):
+        row = empty_pose_row(t0, window_us)
+        pose_rows.append(row)
+        det = detect_ring(ev, t0, settings, model) if len(ev) else None
+        if det is None:
+            continue
+        blob_rows.append(dict(t_us=row["t_us"], window=t0 // step_us, cam=0, x_px=det.centroid_xy[0],
+                              y_px=det.centroid_xy[1], area_px=det.area_px, n_events=det.n_events,
+                              freq_hz=det.blink_hz, snr=np.nan, led_id=0))
+        pose = ring_pose(det, settings, model)
+        if pose is not None:
+            row.update(pose)
+            row.update(leds_used="ring", n_leds=0, valid=True)
+    return build_table(pose_rows, blob_rows)

@@ -1,0 +1,165 @@
+"""Ring position and attitude from one window's ring detection.
+
+``conic`` (exact for a circle seen by a calibrated camera): ring pixels -> bearings (camera model,
+so distortion is removed) -> normalised image points -> ellipse fit (Fitzgibbon direct least squares) -> the conic's cone
+``x^T Q x = 0``. With eigenvalues l1 >= l2 > 0 > l3 and unit eigenvectors u1, u2, u3, the planes
+that cut the cone in a circle have normals ``n = sqrt((l1-l2)/(l1-l3)) u1 +- sqrt((l2-l3)/(l1-l3)) u3``
+(the classical two-fold solution, Safaee-Rad et al., IEEE T-RA 1992); the one closest to the
+prior normal is kept. The rays through the ring pixels meet that plane in a circle whose radius
+fixes the scale from the known diameter, and whose centre is the ring centre.
+
+``papers``: ring-marker-localization-and-attitude.txt eq. (1)-(8) from the key points X_L, X_R
+and the field of view, and roll/pitch by eq. (9)-(14), by ``evproc.kernels.ring_papers``.
+
+Roll and pitch are those of the ring plane as seen from the camera: roll about the optical axis
+(positive when the ring's right side dips in the image), pitch about the camera x axis (positive
+when the ring's far edge rises), both zero for a level ring and a level camera (normal = -y).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evproc.kernels.camera import unproject
+from evproc.kernels.ring_papers import KeyPoints, papers_ring_pose
+from evproc.pipelines.settings import RingSettings
+
+
+def ellipse_conic(points: np.ndarray) -> np.ndarray | None:
+    """3x3 symmetric conic of the ellipse fitted to (n, 2) points (n >= 5), unit Frobenius norm.
+
+    Fitzgibbon, Pilu & Fisher's direct least squares (ellipse-specific, 4ac - b^2 = 1) in the
+    numerically stable form of Halir & Flusser (1998), in float64 on centred, scaled points.
+    None when no ellipse fits (degenerate points).
+    """
+    if points.shape[0] < 5:
+        return None
+    mean = points.mean(axis=0)
+    scale = float(np.max(np.abs(points - mean))) or 1.0
+    x, y = ((points - mean) / scale).T
+    d1 = np.column_stack([x * x, x * y, y * y])
+    d2 = np.column_stack([x, y, np.ones_like(x)])
+    s1, s2, s3 = d1.T @ d1, d1.T @ d2, d2.T @ d2
+    try:
+        t = -np.linalg.solve(s3, s2.T)
+    except np.linalg.LinAlgError:
+        return None
+    m = s1 + s2 @ t
+    m = np.array([m[2] / 2, -m[1], m[0] / 2])
+    w, v = np.linalg.eig(m)
+    v = np.real(v)
+    cond = 4 * v[0] * v[2] - v[1] ** 2
+    pick = np.flatnonzero(cond > 0)
+    if pick.size == 0:
+        return None
+    a1 = v[:, pick[0]]
+    a, b, c = a1
+    d, e, f = t @ a1
+    q = np.array([[a, b / 2, d / 2], [b / 2, c, e / 2], [d / 2, e / 2, f]])
+    # Undo the normalisation p_n = (p - mean) / scale.
+    k = 1.0 / scale
+    h = np.array([[k, 0, -k * mean[0]], [0, k, -k * mean[1]], [0, 0, 1.0]])
+    q = h.T @ q @ h
+    return q / np.linalg.norm(q)
+
+
+def circle_normals(q: np.ndarray) -> np.ndarray:
+    """The two unit normals (2, 3) of planes cutting the cone x^T q x = 0 in a circle (sign arbitrary)."""
+    w, v = np.linalg.eigh(q)
+    if np.sum(w > 0) == 1:
+        w, v = -w[::-1], v[:, ::-1]
+    order = np.argsort(w)[::-1]
+    l1, l2, l3 = w[order]
+    u1, u3 = v[:, order[0]], v[:, order[2]]
+    g = np.sqrt(max(l1 - l2, 0.0) / (l1 - l3))
+    h = np.sqrt(max(l2 - l3, 0.0) / (l1 - l3))
+    return np.stack([g * u1 + h * u3, g * u1 - h * u3])
+
+
+def circle_in_plane(bearings: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Rays (n, 3) meet the plane n.X = +-1 in front of the camera: (centre (3,), radius, RMS residual).
+
+    The residual is divided by each point's depth, so it is in normalised image units (x f = px).
+    """
+    d = bearings @ normal
+    pts = bearings * (np.sign(np.mean(d)) / d)[:, None]
+    e1 = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    uv = np.stack([pts @ e1, pts @ e2], axis=1)
+    # Algebraic circle fit: |p|^2 = 2 c.p + (r^2 - |c|^2), linear in (c, k).
+    a = np.column_stack([2 * uv, np.ones(len(uv))])
+    sol = np.linalg.lstsq(a, np.sum(uv**2, axis=1), rcond=None)[0]
+    c2 = sol[:2]
+    r = float(np.sqrt(max(sol[2] + c2 @ c2, 0.0)))
+    resid = float(np.sqrt(np.mean(((np.linalg.norm(uv - c2, axis=1) - r) / pts[:, 2]) ** 2)))
+    offset = float(np.mean(pts @ normal))
+    return c2[0] * e1 + c2[1] * e2 + offset * normal, r, resid
+
+
+def roll_pitch(normal_cam: np.ndarray) -> tuple[float, float]:
+    """Roll (about the optical axis) and pitch (about camera x) of a plane with this normal, rad."""
+    n = normal_cam / np.linalg.norm(normal_cam)
+    up = n if n[1] < 0 else -n
+    return float(np.arctan2(up[0], -up[1])), float(np.arctan2(-up[2], -up[1]))
+
+
+def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
+    """Ring centre (camera frame), distance, roll/pitch and residual by the exact conic method."""
+    bearings, ok = unproject(model.camera, det.pixels_xy)
+    b = np.asarray(bearings)[np.asarray(ok)]
+    if b.shape[0] < 5 or np.any(b[:, 2] <= 1e-6):
+        return None
+    q = ellipse_conic(b[:, :2] / b[:, 2:])
+    if q is None:
+        return None
+    normals = circle_normals(q)
+    prior = np.asarray(settings.prior_normal_cam, float)
+    prior /= np.linalg.norm(prior)
+    n = normals[int(np.argmax(np.abs(normals @ prior)))]
+    n = n if n @ prior >= 0 else -n
+    centre, radius, resid = circle_in_plane(b, n)
+    if not radius > 0:
+        return None
+    s = 0.5 * model.diameter_m / radius
+    c = centre * s
+    # The body origin sits on the ring axis at the marker's offset along the normal.
+    origin = c - n * float(model.center_body_m @ model.normal_body)
+    roll, pitch = roll_pitch(n)
+    # Omni has no focal length: width / pi px per rad is its equidistant equivalent.
+    f_px = float(np.asarray(model.camera.params)[0]) if model.camera.model != "omni" else model.camera.width / np.pi
+    return dict(x_m=float(origin[0]), y_m=float(origin[1]), z_m=float(origin[2]),
+                distance_m=float(np.linalg.norm(origin)), roll_rad=roll, pitch_rad=pitch,
+                residual_px=resid * f_px)
+
+
+def field_of_view(camera) -> tuple[float, float]:
+    """Full horizontal and vertical field of view (Phi, Theta), rad, through the image centre lines."""
+    w, h = camera.width, camera.height
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    edges = np.array([[-0.5, cy], [w - 0.5, cy], [cx, -0.5], [cx, h - 0.5]])
+    b = np.asarray(unproject(camera, edges)[0])
+    return (float(np.arccos(np.clip(b[0] @ b[1], -1, 1))), float(np.arccos(np.clip(b[2] @ b[3], -1, 1))))
+
+
+def papers_pose(det, model) -> dict[str, float]:
+    """ring-marker-localization-and-attitude.txt eq. (1)-(15) (``evproc.kernels.ring_papers``).
+
+    Key points are the extreme ring pixels; the papers' (x, y, z) of eq. (8) has y up and is
+    returned in the camera frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
+    """
+    fov_h, fov_v = field_of_view(model.camera)
+    kp = KeyPoints(u_left=det.left[0], v_left=det.left[1], u_right=det.right[0], v_right=det.right[1],
+                   v_top=det.top[1], v_bottom=det.bottom[1])
+    out = papers_ring_pose(kp, width_px=model.camera.width, height_px=model.camera.height, hfov_rad=fov_h,
+                           vfov_rad=fov_v, diameter_m=model.diameter_m)
+    x, y, z = (float(v) for v in np.asarray(out.xyz_m))
+    return dict(x_m=x, y_m=-y, z_m=z, distance_m=float(out.rho_m), roll_rad=float(out.roll_rad),
+                pitch_rad=float(out.pitch_rad), residual_px=np.nan)
+
+
+def ring_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
+    """Pose row fields for one detection with the configured method."""
+    if settings.method == "conic":
+        return conic_pose(det, settings, model)
+    return papers_pose(det, model)

@@ -1,0 +1,112 @@
+"""Settings of every pipeline, in one place (frozen dataclasses; each field's docstring gives its unit).
+
+The run configuration (:mod:`evproc.config`) is built from these; kernels' own settings are
+derived from them inside the pipelines, so no default is repeated anywhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    """Pose from LED bearings (P3P with 3 LEDs, PnP with 4+)."""
+
+    max_residual_px: float = 4.0
+    """Largest RMS reprojection residual of an accepted pose, px."""
+    pnp_iterations: int = 10
+    """Gauss-Newton/LM iterations of the PnP refinement, iterations."""
+    min_facing_cos: float = -0.75
+    """Least cosine between an LED's emission axis and its direction to the camera in a plausible pose
+    (the X500 arm groups emit in two lobes about the arm axis, so slightly negative), 1."""
+    ambiguity_ratio: float = 2.0
+    """A second solution whose score is within this factor of the best flags the pose ambiguous, 1."""
+
+
+PAPER_WINDOW_FRAMES = 20
+"""The ring papers' FIFO buffer: 20 frames (ring-marker-localization.txt Sec. III-A)."""
+
+
+@dataclass(frozen=True)
+class RingSettings:
+    """Ring-marker pipeline (ring-marker papers: band-pass -> clean-up -> largest ring -> pose)."""
+
+    output_hz: float = 10.0
+    """Output windows per second (the papers report 10 Hz), Hz."""
+    frame_us: int = 4_000
+    """Binary event-frame time, us (papers: Celex frame time 4 ms)."""
+    window_frames: int = PAPER_WINDOW_FRAMES
+    """Frames summed per band-pass window (papers' W), frames."""
+    f_lo_hz: float = 30.0
+    """Lowest blink rate passed, Hz (papers' lower threshold around the 40 Hz ring)."""
+    f_hi_hz: float = 55.0
+    """Highest blink rate passed, Hz."""
+    median_px: int = 3
+    """Median filter side, px (0 skips; papers: median then dilation)."""
+    erosion_px: int = 0
+    """Erosion side, px (0 skips)."""
+    dilation_px: int = 5
+    """Dilation side, px (0 skips); closes the gaps between the ring's LEDs."""
+    min_area_px: int = 20
+    """Smallest ring component kept, px."""
+    method: Literal["conic", "papers"] = "conic"
+    """Position from the exact conic (ellipse -> circle pose) or the papers' eq. (1)-(8)."""
+    max_pixels: int = 65_536
+    """Active pixels per window (capacity), px."""
+    max_components: int = 64
+    """Components per window (capacity), components."""
+    min_bucket_events: int = 65_536
+    """Smallest padded window length, events (small windows share one compiled program)."""
+    prior_normal_cam: tuple[float, float, float] = (0.0, -1.0, 0.0)
+    """Expected ring normal in the camera frame (conic method's two-fold choice; default: ring level,
+    camera upright), unit vector."""
+
+
+@dataclass(frozen=True)
+class ConstellationSettings:
+    """LED-constellation pipeline (thesis / UVDAR: frequency identity -> P3P / PnP)."""
+
+    output_hz: float = 50.0
+    """Output windows per second, Hz."""
+    window_us: int = 20_000
+    """Events per output window, us (>= min_periods + 1 periods of the slowest LED)."""
+    band_tolerance: float = 0.3
+    """Pixel band-pass: relative distance of a pixel's frequency from some LED frequency, 1."""
+    freq_tolerance: float = 0.08
+    """Blob identity: relative distance of the blob's dominant frequency from its LED's, 1."""
+    min_periods: int = 3
+    """Agreeing inter-burst periods a pixel needs to get a frequency, periods."""
+    min_coherence: float = 0.15
+    """Least |S(f)|^2 / n^2 at the assigned LED frequency (1 = perfect square wave), 1."""
+    merge_radius_px: float = 8.0
+    """Blobs of one LED closer than this to its strongest blob are merged (split LED images), px."""
+    min_blob_events: int = 8
+    """Events a blob needs in the window, events."""
+    max_pixels: int = 16_384
+    """Active pixels per window (capacity), px."""
+    min_bucket_events: int = 16_384
+    """Smallest padded window length, events (small windows share one compiled program)."""
+    max_blobs: int = 32
+    """Blobs per window (capacity), blobs."""
+    spectrum_bin_us: int = 10
+    """Bin width of the blob spectrum, us (Nyquist 50 kHz)."""
+    pose: PoseSettings = field(default_factory=PoseSettings)
+    """Pose solver settings."""
+
+
+@dataclass(frozen=True)
+class StereoSettings:
+    """Stereo pipeline: per-camera detections -> triangulation."""
+
+    source: Literal["constellation", "ring", "csv"] = "constellation"
+    """Where per-camera detections come from: a pipeline run on each camera, or a CSV file."""
+    detections_csv: str | None = None
+    """CSV of external detections (t_us,cam,x_px,y_px[,led_id]) when source is 'csv'."""
+    max_dt_us: int = 0
+    """Largest time difference of two CSV detections paired across cameras, us."""
+    method: Literal["dlt", "midpoint"] = "dlt"
+    """Triangulation method."""
+    max_residual_px: float = 3.0
+    """Largest RMS reprojection residual of an accepted point, px."""

@@ -1,0 +1,35 @@
+"""Chunk functions for the cluster tests (pickled by value so spawned workers need no test path)."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from evproc.cluster.partition import Chunk
+
+
+def synthetic_times(seed: int, t_first_us: int, t_last_us: int, n: int) -> np.ndarray:
+    """Sorted event times including both ends, int64 us."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.integers(t_first_us, t_last_us + 1, size=n, dtype=np.int64))
+    t[0], t[-1] = t_first_us, t_last_us
+    return t
+
+
+def window_counts(chunk: Chunk, *, t: np.ndarray, window_us: int, step_us: int,
+                  delay_s: float = 0.0, fail_dir: str | None = None) -> dict[str, np.ndarray]:
+    """Events per window for the windows this chunk owns, reading only its [read_t0, read_t1)."""
+    if fail_dir is not None:
+        marker = Path(fail_dir) / f"failed-{chunk.index}"
+        if not marker.exists():
+            marker.write_text(str(os.getpid()))
+            raise RuntimeError(f"injected failure in chunk {chunk.index}")
+    if delay_s:
+        time.sleep(delay_s)
+    sub = t[np.searchsorted(t, chunk.read_t0_us):np.searchsorted(t, chunk.read_t1_us)]
+    t0 = np.arange(chunk.t0_us, chunk.t1_us, step_us, dtype=np.int64)
+    n = np.searchsorted(sub, t0 + window_us) - np.searchsorted(sub, t0)
+    return {"t0_us": t0, "n": n.astype(np.int64), "pid": np.full(t0.shape, os.getpid(), np.int64)}

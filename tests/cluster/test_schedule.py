@@ -1,0 +1,166 @@
+"""Scheduling: a real loopback scheduler with two worker processes, retries, resume after a kill."""
+
+from __future__ import annotations
+
+import functools
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import cloudpickle
+import numpy as np
+import pytest
+
+import chunkfns
+from evproc.cluster.partition import PartitionSettings, partition
+from evproc.cluster.schedule import ScheduleSettings, merge_tables, run_chunks
+from evproc.errors import ClusterError
+
+cloudpickle.register_pickle_by_value(chunkfns)
+
+WINDOW_US, STEP_US = 30_000, 10_000
+
+
+def _job(rng, n_chunks):
+    t = chunkfns.synthetic_times(int(rng.integers(2**31)), 0, 2_000_000, 20_000)
+    chunks = partition(t_first_us=0, t_last_us=2_000_000, n_events=len(t), window_us=WINDOW_US,
+                       step_us=STEP_US, settings=PartitionSettings(n_chunks=n_chunks))
+    return t, chunks
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def loopback_scheduler():
+    """`dask scheduler` + two `dask worker` processes on 127.0.0.1, started like a user would."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    dask_cli = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    procs = [subprocess.Popen(dask_cli + ["--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for _ in range(2):
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+             "--nworkers", "1", "--host", "127.0.0.1", "--no-dashboard"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    from distributed import Client
+    try:
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=90)
+        yield address
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_two_remote_workers_equal_in_process(rng, tmp_path, loopback_scheduler):
+    t, chunks = _job(rng, 6)
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US)
+    local = run_chunks(fn, chunks, out_dir=tmp_path / "a", job_key="k",
+                       settings=ScheduleSettings(n_workers=0, progress=False), log=lambda m: None)
+    remote = run_chunks(fn, chunks, out_dir=tmp_path / "b", job_key="k",
+                        settings=ScheduleSettings(scheduler=loopback_scheduler, progress=False),
+                        log=lambda m: None)
+    assert remote.n_computed == 6 and remote.where == loopback_scheduler
+    a, b = merge_tables(local.paths), merge_tables(remote.paths)
+    np.testing.assert_array_equal(a["t0_us"], b["t0_us"])
+    np.testing.assert_array_equal(a["n"], b["n"])
+    assert len(set(b["pid"].tolist()) - {os.getpid()}) >= 1
+
+
+def test_failed_task_is_retried_on_cluster(rng, tmp_path, loopback_scheduler):
+    t, chunks = _job(rng, 3)
+    fails = tmp_path / "fails"
+    fails.mkdir()
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US,
+                           fail_dir=str(fails))
+    res = run_chunks(fn, chunks, out_dir=tmp_path / "o", job_key="k",
+                     settings=ScheduleSettings(scheduler=loopback_scheduler, retries=1, progress=False),
+                     log=lambda m: None)
+    assert res.n_computed == 3 and len(list(fails.iterdir())) == 3
+    assert all(p.exists() for p in res.paths)
+
+
+def test_failure_after_retries_is_a_cluster_error(rng, tmp_path):
+    t, chunks = _job(rng, 2)
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US,
+                           fail_dir=str(tmp_path))
+    with pytest.raises(ClusterError, match="chunk 0 .* failed after 1 tries: RuntimeError"):
+        run_chunks(fn, chunks, out_dir=tmp_path / "o", job_key="k",
+                   settings=ScheduleSettings(n_workers=0, retries=0, progress=False), log=lambda m: None)
+
+
+def test_local_cluster_default_path(rng, tmp_path):
+    t, chunks = _job(rng, 2)
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US)
+    messages = []
+    res = run_chunks(fn, chunks, out_dir=tmp_path, job_key="k",
+                     settings=ScheduleSettings(n_workers=1, progress=False), log=messages.append)
+    assert res.where == "local:1 workers" and "dashboard" in messages[0]
+    assert set(merge_tables(res.paths)["pid"].tolist()) != {os.getpid()}
+
+
+def test_other_job_key_starts_afresh(rng, tmp_path):
+    t, chunks = _job(rng, 3)
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US)
+    quiet = ScheduleSettings(n_workers=0, progress=False)
+    assert run_chunks(fn, chunks, out_dir=tmp_path, job_key="a", settings=quiet).n_computed == 3
+    assert run_chunks(fn, chunks, out_dir=tmp_path, job_key="a", settings=quiet).n_skipped == 3
+    assert run_chunks(fn, chunks, out_dir=tmp_path, job_key="b", settings=quiet).n_computed == 3
+
+
+KILLED_RUN = textwrap.dedent("""
+    import functools, sys
+    import numpy as np
+    sys.path.insert(0, {testdir!r})
+    import chunkfns
+    from evproc.cluster.partition import PartitionSettings, partition
+    from evproc.cluster.schedule import ScheduleSettings, run_chunks
+    t = chunkfns.synthetic_times(7, 0, 2_000_000, 20_000)
+    chunks = partition(t_first_us=0, t_last_us=2_000_000, n_events=len(t), window_us=30_000,
+                       step_us=10_000, settings=PartitionSettings(n_chunks=8))
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=30_000, step_us=10_000, delay_s={delay})
+    r = run_chunks(fn, chunks, out_dir={out!r}, job_key="kill-test",
+                   settings=ScheduleSettings(n_workers=0, progress=False))
+    print(r.n_computed, r.n_skipped)
+""")
+
+
+def test_killed_run_resumes_and_gives_same_files(tmp_path):
+    testdir = str(Path(__file__).parent)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_RUN.format(testdir=testdir, out=str(out), delay=0.4)])
+    deadline = time.monotonic() + 60
+    while len(list((out / "chunks").glob("chunk-*.npz"))) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    done = len(list((out / "chunks").glob("chunk-*.npz")))
+    assert 3 <= done < 8
+    resumed = subprocess.run([sys.executable, "-c", KILLED_RUN.format(testdir=testdir, out=str(out), delay=0)],
+                             capture_output=True, text=True, check=True)
+    computed, skipped = map(int, resumed.stdout.split())
+    assert skipped == done and computed == 8 - done
+    fresh = tmp_path / "fresh"
+    subprocess.run([sys.executable, "-c", KILLED_RUN.format(testdir=testdir, out=str(fresh), delay=0)],
+                   check=True, capture_output=True)
+    for i in range(8):
+        a = np.load(out / "chunks" / f"chunk-{i:06d}.npz")
+        b = np.load(fresh / "chunks" / f"chunk-{i:06d}.npz")
+        np.testing.assert_array_equal(a["t0_us"], b["t0_us"])
+        np.testing.assert_array_equal(a["n"], b["n"])
+    assert not list((out / "chunks").glob(".tmp-*"))

@@ -1,0 +1,158 @@
+"""End to end on simulator scenes: accuracy against ground truth, chunking/worker invariance, resume."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+import evproc.calib
+from evproc.cli.main import main
+from evproc.config import run_config_from_dict
+from evproc.run import run
+
+from simdata import gt_positions, simulated
+
+pytestmark = pytest.mark.skipif(not hasattr(evproc.calib, "load_camera"),
+                                reason="evproc.calib.load_camera/load_camchain (GEOMETRY engineer) not there yet")
+
+
+@pytest.fixture(scope="module")
+def uvdar(tmp_path_factory):
+    return simulated(tmp_path_factory.mktemp("sim"), "uvdar", 0.6)
+
+
+@pytest.fixture(scope="module")
+def ring_sim(tmp_path_factory):
+    return simulated(tmp_path_factory.mktemp("sim"), "ring", 1.2)
+
+
+def _config(sim: Path, out: Path, pipeline="constellation", **extra):
+    data = {"recording": str(sim / "recording.zarr"), "camera": str(sim / "camchain.yaml"),
+            "marker": str(sim / "marker.yaml"), "output": str(out), "pipeline": pipeline,
+            "schedule": {"n_workers": 0, "progress": False}, **extra}
+    return run_config_from_dict(data, sim)
+
+
+def _tree_bytes(out: Path) -> dict[str, bytes]:
+    files = [out / "poses.parquet", out / "poses.tum", *sorted((out / "detections.zarr").rglob("*"))]
+    return {str(p.relative_to(out)): p.read_bytes() for p in files if p.is_file()}
+
+
+def test_constellation_tracks_ground_truth_and_ignores_chunking(uvdar, tmp_path):
+    one = run(config=_config(uvdar, tmp_path / "one", partition={"n_chunks": 1}), log=lambda m: None)
+    four = run(config=_config(uvdar, tmp_path / "four", partition={"n_chunks": 4}), log=lambda m: None)
+    assert one.schedule.n_chunks == 1 and four.schedule.n_chunks == 4
+    assert _tree_bytes(tmp_path / "one") == _tree_bytes(tmp_path / "four")
+    poses = pq.read_table(tmp_path / "one" / "poses.parquet").to_pydict()
+    t_us = np.array(poses["t_us"])
+    est = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
+    err = np.linalg.norm(est - gt_positions(uvdar, t_us), axis=1)
+    assert one.n_windows == 30 and len(t_us) >= 0.8 * one.n_windows
+    assert np.median(err) < 0.05 and np.percentile(err, 90) < 0.15
+    tum = np.loadtxt(tmp_path / "one" / "poses.tum")
+    np.testing.assert_allclose(tum[:, 0], t_us * 1e-6)
+    assert not (tmp_path / "one" / "chunks").exists()
+
+
+@pytest.mark.parametrize("method", ["conic", "papers"])
+def test_ring_tracks_ground_truth(ring_sim, tmp_path, method):
+    from scipy.spatial.transform import Rotation
+
+    from evproc.pipelines.ring_pose import roll_pitch
+
+    res = run(config=_config(ring_sim, tmp_path, "ring", camera_pose=str(ring_sim / "camera_pose.yaml"),
+                             ring={"method": method}, partition={"n_chunks": 2}), log=lambda m: None)
+    poses = pq.read_table(tmp_path / "poses.parquet").to_pydict()
+    t_us = np.array(poses["t_us"])
+    est = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
+    truth = gt_positions(ring_sim, t_us)
+    rel = np.linalg.norm(est - truth, axis=1) / np.linalg.norm(truth, axis=1)
+    assert res.n_windows == 12 and len(t_us) >= 10 and set(poses["leds_used"]) == {"ring"}
+    if method == "conic":
+        assert np.median(rel) < 0.1  # measured ~7 %: the algebraic fit shortens the thick ring image
+        gt = np.loadtxt(ring_sim / "gt_camera.tum")
+        q = np.stack([np.interp(t_us * 1e-6, gt[:, 0], gt[:, k]) for k in range(4, 8)], axis=1)
+        normals = Rotation.from_quat(q).apply([0.0, 0.0, 1.0])
+        rp = np.array([roll_pitch(n) for n in normals])
+        assert np.median(np.abs(np.array(poses["roll_rad"]) - rp[:, 0])) < 0.05  # measured ~0.01 rad
+        assert np.median(np.abs(np.array(poses["pitch_rad"]) - rp[:, 1])) < 0.1  # measured ~0.07 rad
+    else:
+        # The papers' eq. (8) drops the vertical offset when X_O ~ 0; its range is still within ~15 %.
+        assert np.median(np.abs(np.array(poses["distance_m"]) - np.linalg.norm(truth, axis=1))
+                         / np.linalg.norm(truth, axis=1)) < 0.15
+
+
+def test_cli_run_flags_and_one_line_errors(uvdar, tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = ["run", "--recording", str(uvdar / "recording.zarr"), "--camera", str(uvdar / "camchain.yaml"),
+            "--marker", str(uvdar / "marker.yaml"), "-o", str(out), "--workers", "0", "--no-progress"]
+    assert main(args) == 0
+    assert "poses in 30 windows" in capsys.readouterr().out
+    assert main(args) == 2
+    assert "already holds" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"recording": "r.zarr", "camera": "c.yaml", "marker": "m.yaml", "output": "o",
+                                   "constellation": {"outputhz": 5}}))
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "unknown key 'outputhz' in constellation" in err
+
+
+@pytest.mark.slow
+def test_two_local_workers_give_identical_files(uvdar, tmp_path):
+    run(config=_config(uvdar, tmp_path / "a", partition={"n_chunks": 3}), log=lambda m: None)
+    res = run(config=_config(uvdar, tmp_path / "b", partition={"n_chunks": 3},
+                             schedule={"n_workers": 2, "progress": False}), log=lambda m: None)
+    assert res.schedule.where == "local:2 workers"
+    assert _tree_bytes(tmp_path / "a") == _tree_bytes(tmp_path / "b")
+
+
+KILLABLE = """
+import sys
+from evproc.config import run_config_from_dict
+from evproc.run import run
+from pathlib import Path
+sim, out = Path(sys.argv[1]), sys.argv[2]
+cfg = run_config_from_dict({{"recording": str(sim / "recording.zarr"), "camera": str(sim / "camchain.yaml"),
+    "marker": str(sim / "marker.yaml"), "output": out, "partition": {{"n_chunks": 6}},
+    "schedule": {{"n_workers": 0, "progress": False}}}}, sim)
+run(config=cfg)
+"""
+
+
+@pytest.mark.slow
+def test_killed_run_restarts_to_the_same_files(uvdar, tmp_path):
+    out = tmp_path / "killed"
+    script = KILLABLE.format()
+    proc = subprocess.Popen([sys.executable, "-c", script, str(uvdar), str(out)])
+    deadline = time.monotonic() + 300
+    while len(list((out / "chunks").glob("chunk-*.npz"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.kill()
+    proc.wait()
+    assert 2 <= len(list((out / "chunks").glob("chunk-*.npz"))) < 6
+    subprocess.run([sys.executable, "-c", script, str(uvdar), str(out)], check=True)
+    subprocess.run([sys.executable, "-c", script, str(uvdar), str(tmp_path / "fresh")], check=True)
+    assert _tree_bytes(out) == _tree_bytes(tmp_path / "fresh")
+
+
+def test_stereo_constellation_tracks_ground_truth(tmp_path_factory, tmp_path):
+    sim = simulated(tmp_path_factory.mktemp("sim"), "stereo", 0.3)
+    data = {"pipeline": "stereo", "recordings": {"cam0": str(sim / "cam0.zarr"), "cam1": str(sim / "cam1.zarr")},
+            "camera": str(sim / "camchain.yaml"), "marker": str(sim / "marker.yaml"), "output": str(tmp_path),
+            "schedule": {"n_workers": 0, "progress": False}}
+    res = run(config=run_config_from_dict(data, sim), log=lambda m: None)
+    poses = pq.read_table(tmp_path / "poses.parquet").to_pydict()
+    t_us = np.array(poses["t_us"])
+    est = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
+    gt = np.loadtxt(sim / "gt_camera.tum")  # cam0 frame
+    truth = np.stack([np.interp(t_us * 1e-6, gt[:, 0], gt[:, k]) for k in (1, 2, 3)], axis=1)
+    assert res.n_windows == 15 and len(t_us) >= 10
+    assert np.median(np.linalg.norm(est - truth, axis=1)) < 0.05
