@@ -1,0 +1,153 @@
+"""Scale benchmark (issue 8): simulate a thesis-like flight, ingest its EVT 3.0 file, run the
+LED-constellation pipeline, evaluate it; report each stage's throughput and the peak resident
+memory of every process, at several recording sizes and worker counts. Appends to bench/RESULTS.md.
+
+Each stage runs as the real CLI in a subprocess while a sampler thread walks the process tree
+(psutil) every 0.1 s and keeps each process's peak RSS, so dask worker processes are counted too.
+The anchor of the "scaling" ratio is the 1-worker run measured in the same invocation.
+
+Usage:
+  python bench/scale.py --durations 2,8 --rate-scale 35 --workers 1,2     # ~0.1 and ~0.5 GB
+  python bench/scale.py --durations 180 --rate-scale 35 --workers 2       # >= 3 G events, >= 10 GB RAW
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import psutil
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class PeakSampler:
+    """Peak RSS per process of a process tree, sampled in a thread."""
+
+    def __init__(self, pid: int, period_s: float = 0.1) -> None:
+        self.root = psutil.Process(pid)
+        self.period_s = period_s
+        self.peaks: dict[tuple[int, str], int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                procs = [self.root, *self.root.children(recursive=True)]
+            except psutil.NoSuchProcess:
+                return
+            for p in procs:
+                try:
+                    key = (p.pid, " ".join(p.cmdline()[1:3])[:60] or p.name())
+                    self.peaks[key] = max(self.peaks.get(key, 0), p.memory_info().rss)
+                except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+                    continue
+            self._stop.wait(self.period_s)
+
+    def stop(self) -> dict[tuple[int, str], int]:
+        self._stop.set()
+        self._thread.join()
+        return self.peaks
+
+
+def stage(name: str, argv: list[str], log: Path) -> dict:
+    t0 = time.perf_counter()
+    with open(log, "ab") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "evproc.cli.main", *argv], stdout=fh, stderr=fh)
+        sampler = PeakSampler(proc.pid)
+        rc = proc.wait()
+        peaks = sampler.stop()
+    wall = time.perf_counter() - t0
+    if rc != 0:
+        raise SystemExit(f"{name} failed (exit {rc}); see {log}")
+    return {"stage": name, "wall_s": wall, "peak_rss_max_mb": max(peaks.values(), default=0) / 2**20,
+            "peak_rss_sum_mb": sum(peaks.values()) / 2**20, "n_procs": len(peaks)}
+
+
+def n_events(store: Path) -> int:
+    import zarr
+
+    return int(zarr.open_group(str(store), mode="r").attrs["n_events"])
+
+
+def one_flight(work: Path, duration_s: float, rate_scale: float, workers: list[int], seed: int) -> list[dict]:
+    sim = work / f"sim_{duration_s:g}s"
+    log = work / "scale.log"
+    rows = []
+    if sim.exists():
+        shutil.rmtree(sim)
+    r = stage("simulate", ["simulate", "uvdar", "-o", str(sim), "--raw", "--duration", str(duration_s),
+                           "--rate-scale", str(rate_scale), "--seed", str(seed), "--no-progress"], log)
+    n = n_events(sim / "recording.zarr")
+    raw_gb = (sim / "recording.raw").stat().st_size / 1e9
+    rows.append(r | {"events": n})
+    store = work / f"ingested_{duration_s:g}s.zarr"
+    r = stage("ingest", ["ingest", str(sim / "recording.raw"), "-o", str(store), "--overwrite", "--no-progress"], log)
+    rows.append(r | {"events": n})
+    for w in workers:
+        out = work / f"run_{duration_s:g}s_w{w}"
+        r = stage(f"run ({w} worker{'s' if w > 1 else ''})",
+                  ["run", "--recording", str(store), "--camera", str(sim / "camchain.yaml"), "--marker",
+                   str(sim / "marker.yaml"), "-o", str(out), "--workers", str(w), "--overwrite", "--no-progress"], log)
+        rows.append(r | {"events": n, "workers": w})
+    r = stage("evaluate", ["evaluate", str(out / "poses.parquet"), "--gt", str(sim / "gnss.nmea"), "--camera-pose",
+                           str(sim / "camera_pose.yaml"), "--visibility", str(sim / "visibility.csv"), "--json"], log)
+    rows.append(r | {"events": n})
+    for row in rows:
+        row["duration_s"], row["raw_gb"] = duration_s, raw_gb
+        row["mev_per_s"] = row["events"] / row["wall_s"] / 1e6
+    return rows
+
+
+def table(rows: list[dict]) -> list[str]:
+    lines = ["| flight s | RAW GB | events | stage | wall s | M ev/s | peak RSS max MB | peak RSS sum MB | procs |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['duration_s']:g} | {r['raw_gb']:.2f} | {r['events'] / 1e6:.1f} M | {r['stage']} | "
+                     f"{r['wall_s']:.1f} | {r['mev_per_s']:.1f} | {r['peak_rss_max_mb']:.0f} | "
+                     f"{r['peak_rss_sum_mb']:.0f} | {r['n_procs']} |")
+    runs = {(r["duration_s"], r["workers"]): r["wall_s"] for r in rows if "workers" in r}
+    for d in sorted({k[0] for k in runs}):
+        if (d, 1) in runs and (d, 2) in runs:
+            lines.append(f"\nworker scaling at {d:g} s: 2 workers are {runs[(d, 1)] / runs[(d, 2)]:.2f}x "
+                         f"the 1-worker anchor")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--durations", default="2,8", help="flight lengths, s, comma-separated")
+    ap.add_argument("--rate-scale", type=float, default=35.0, help="simulator rate scale (35: ~17-19 M ev/s)")
+    ap.add_argument("--workers", default="1,2", help="worker counts for the run stage")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--work", default=str(ROOT / "bench" / "_data" / "scale"), help="scratch folder")
+    ap.add_argument("--results", default=str(ROOT / "bench" / "RESULTS.md"))
+    args = ap.parse_args()
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for d in [float(v) for v in args.durations.split(",")]:
+        rows += one_flight(work, d, args.rate_scale, [int(w) for w in args.workers.split(",")], args.seed)
+        print("\n".join(table(rows)), flush=True)
+    mem = psutil.virtual_memory().total / 2**30
+    head = (f"\n## bench/scale.py, {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC\n\n"
+            f"Machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, {mem:.0f} GiB, "
+            f"Python {platform.python_version()}, load average at start {os.getloadavg()[0]:.1f}. "
+            f"Command: `python bench/scale.py {' '.join(sys.argv[1:])}`\n\n")
+    with open(args.results, "a") as fh:
+        fh.write(head + "\n".join(table(rows)) + "\n")
+    print(f"appended to {args.results}")
+
+
+if __name__ == "__main__":
+    main()
