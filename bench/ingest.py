@@ -5,7 +5,9 @@ LEDs blinking at kHz rates, each edge firing a disc of pixels row by row, so man
 timestamp and x-runs become VECT_12/VECT_8 words; plus sparse background noise; long enough to
 cross the 24-bit time wrap. Then, each in its own child process (so peak RSS is per measurement,
 read with os.wait4): our decoder in-process with the page cache warm and cold, expelliarmus and
-evlib the same way, and `evproc ingest` as a whole process. Prints a table and ratios.
+evlib the same way, `evproc.ingest.ingest` in-process (timed without interpreter start-up) with
+zarr's array writes and with direct chunk writes (StoreSettings.chunk_writes), and `evproc ingest`
+as a whole process. Prints a table and ratios.
 
 Usage: python bench/ingest.py [--events N] [--no-evlib] [--no-cold] [--repeats R]
 """
@@ -126,8 +128,13 @@ def generate(path: Path, n_events: int, seed: int, scene: SceneSettings) -> None
 # -- measurements, each in a child process -----------------------------------------------------------
 
 
-def _decode_ours(path: str) -> dict:
+def _decode_ours(path: str, split_words: int | None = None) -> dict:
+    """Our reader in-process; ``split_words > 0`` decodes on two threads (see _raw_reader.SPLIT_WORDS)."""
+    from evproc.io import _raw_reader
     from evproc.io.evt3 import Evt3Reader
+
+    if split_words is not None:
+        _raw_reader.SPLIT_WORDS = split_words
 
     # Load the cached numba kernel before timing, on a tiny file.
     warm = Path(tempfile.mkdtemp()) / "warm.raw"
@@ -188,6 +195,20 @@ def _ingest(path: str) -> dict:
     return {"events": -1, "seconds": wall, "cpu_s": cpu_s, "t_last_us": -1, "peak_rss_mib": rss_kib / 1024}
 
 
+def _ingest_in_process(path: str, chunk_writes: str) -> dict:
+    """`evproc.ingest.ingest` timed inside the process: decode + compression + zarr write, no start-up."""
+    from evproc.ingest import ingest
+    from evproc.store import StoreSettings
+
+    store = DATA_DIR / f"bench_ingest_{chunk_writes}.zarr"
+    start, cpu = time.perf_counter(), time.process_time()
+    result = ingest([Path(path)], store, overwrite=True, progress=False,
+                    store_settings=StoreSettings(chunk_writes=chunk_writes))
+    seconds, cpu_s = time.perf_counter() - start, time.process_time() - cpu
+    shutil.rmtree(store, ignore_errors=True)
+    return {"events": result.events, "seconds": seconds, "cpu_s": cpu_s, "t_last_us": -1}
+
+
 def _peak_rss_mib() -> float:
     """This process's peak resident memory (VmHWM), MiB."""
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -196,7 +217,9 @@ def _peak_rss_mib() -> float:
     return float("nan")
 
 
-WORKERS = {"ours": _decode_ours, "expelliarmus": _decode_expelliarmus, "evlib": _decode_evlib, "ingest": _ingest}
+WORKERS = {"ours": _decode_ours, "ours-2-threads": lambda path: _decode_ours(path, 1 << 21), "expelliarmus": _decode_expelliarmus, "evlib": _decode_evlib, "ingest": _ingest,
+           "ingest-zarr": lambda path: _ingest_in_process(path, "zarr"),
+           "ingest-direct": lambda path: _ingest_in_process(path, "direct")}
 
 
 def drop_cache(path: Path) -> str:
@@ -235,7 +258,7 @@ def run_child(argv: list[str]) -> tuple[str, float, int, int, float]:
 def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
     how = drop_cache(path) if cold else "warm"
     out, _, _, status, _ = run_child([sys.executable, __file__, "--worker", kind, str(path)])
-    name = "evproc ingest" if kind == "ingest" else kind
+    name = {"ingest": "evproc ingest", "ingest-zarr": "ingest() zarr", "ingest-direct": "ingest() direct"}.get(kind, kind)
     if status:
         return {"name": name, "cache": how, "error": f"exit {status}"}
     result = json.loads(out.strip().splitlines()[-1])
@@ -274,13 +297,16 @@ def main() -> int:
     print(f"file: {path} ({size_mib:.0f} MiB, {args.events / 1e6:.0f} M events, "
           f"{path.stat().st_size / args.events:.2f} B/event), CPUs: {os.cpu_count()}")
     rows = []
-    kinds = ["ours", "expelliarmus"] + ([] if args.no_evlib else ["evlib"])
+    kinds = ["ours", "ours-2-threads", "expelliarmus"] + ([] if args.no_evlib else ["evlib"])
     for kind in kinds:
         repeats = 1 if kind == "evlib" else args.repeats
         warm = [measure(kind, path, False, args.events) for _ in range(repeats)]
         rows.append(min(warm, key=lambda r: r.get("seconds", np.inf)))
-        if not args.no_cold and kind != "evlib":
+        if not args.no_cold and kind not in ("evlib", "ours-2-threads"):
             rows.append(measure(kind, path, True, args.events))
+    for kind in ("ingest-zarr", "ingest-direct"):
+        rows.append(min((measure(kind, path, False, args.events) for _ in range(args.repeats)),
+                        key=lambda r: r.get("seconds", np.inf)))
     if ingest_available():
         rows.append(measure("ingest", path, False, args.events))
         if not args.no_cold:
@@ -288,8 +314,10 @@ def main() -> int:
     else:
         rows.append({"name": "evproc ingest", "cache": "-", "error": "`evproc ingest` is not available yet"})
     ours_warm = rows[0]["events"] / rows[0]["seconds"]
+    ex_warm = next((r for r in rows if r["name"] == "expelliarmus" and r["cache"] == "warm" and "error" not in r), None)
+    ex_cpu = ex_warm["events"] / ex_warm["cpu_s"] if ex_warm else float("nan")
     print(f"\n{'decoder':<15} {'cache':<12} {'M events':>9} {'wall s':>8} {'M ev/s':>8} {'CPU s':>7} "
-          f"{'M ev/CPU-s':>10} {'peak MiB':>9} {'ours/this':>9}  t_last_us")
+          f"{'M ev/CPU-s':>10} {'peak MiB':>9} {'ours/this':>9} {'CPU-rate/expelliarmus':>21}  t_last_us")
     for r in rows:
         if "error" in r:
             print(f"{r['name']:<15} {r['cache']:<12} {r['error']}")
@@ -300,7 +328,7 @@ def main() -> int:
             continue
         print(f"{r['name']:<15} {r['cache']:<12} {r['events'] / 1e6:9.1f} {r['seconds']:8.2f} {rate / 1e6:8.1f} "
               f"{r['cpu_s']:7.2f} {r['events'] / r['cpu_s'] / 1e6:10.1f} {r['peak_rss_mib']:9.0f} "
-              f"{ours_warm / rate:9.2f}  {r['t_last_us']}")
+              f"{ours_warm / rate:9.2f} {r['events'] / r['cpu_s'] / ex_cpu:21.2f}  {r['t_last_us']}")
     print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall-clock rates are shared-machine "
           "rates; 'M ev/CPU-s' divides by the process's own CPU time (ingest: all its threads).")
     print("t_last_us differs where a decoder mis-times EVT 3.0: expelliarmus adds 4096 us per TIME_LOW "

@@ -6,7 +6,6 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from evproc.config import is_manifest, load_manifest, load_run_config, run_config_from_dict
 from evproc.errors import ConfigError
 
 COMMAND = "run"
@@ -58,6 +57,9 @@ def _apply_overrides(config, args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    # Imported here, not at module level: evproc.config pulls in dask, and every evproc command
+    # builds this parser.
+    from evproc.config import is_manifest, load_manifest, load_run_config, run_config_from_dict
     from evproc.run import run as run_pipeline
 
     flags = _flags_to_dict(args)
@@ -85,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _merge_flags(path: Path, flags: dict):
     import yaml
+
+    from evproc.config import run_config_from_dict
 
     data = yaml.safe_load(path.read_text()) or {}
     base = path.parent.resolve()

@@ -213,3 +213,68 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
     state[S_HAVE_Y] = have_y
     state[S_HAVE_BASE] = have_base
     return pos, n, m, err
+
+
+@njit(cache=True, nogil=True)
+def split_point(words, start, state):
+    """A word index ``q >= start`` where a second thread can start decoding, and the state there.
+
+    ``q`` follows a TIME_HIGH that advances time (or wraps), so TIME_LOW is 0 there whatever came
+    before; the 24-bit wrap count and TIME_HIGH come from a scan of the TIME_HIGH words alone, and
+    the row and vector base from a backward scan to the last EVT_ADDR_Y and VECT_BASE_X. Returns
+    ``(q, state_at_q)``, or ``(-1, state)`` if no such word exists. This is a prediction: the
+    caller proves it by comparing with the state that decoding ``words[:q]`` really ends in.
+    """
+    guess = state.copy()
+    wraps = state[S_WRAPS]
+    high = state[S_HIGH]
+    have_time = state[S_HAVE_TIME] != 0
+    nw = words.shape[0]
+    q = -1
+    for i in range(nw):
+        w = np.int64(words[i])
+        if w >> 12 != 0x8:
+            continue
+        new_high = w & 0xFFF
+        advances = (not have_time) or new_high > high or high - new_high >= 2048
+        if have_time and new_high < high and high - new_high >= 2048:
+            wraps += 1
+        if advances:
+            high = new_high
+            have_time = True
+            if i >= start:
+                q = i + 1
+                break
+        # An equal TIME_HIGH changes nothing; a small drop is corruption, which the real decode
+        # of the first part meets (and reports or skips) before the prediction is checked.
+    if q < 0 or q >= nw:
+        return -1, guess
+    guess[S_WRAPS] = wraps
+    guess[S_HIGH] = high
+    guess[S_LOW] = 0
+    guess[S_HAVE_TIME] = 1
+    found_y = False
+    found_base = False
+    advance = 0
+    for i in range(q - 1, -1, -1):
+        w = np.int64(words[i])
+        kind = w >> 12
+        if kind == 0x0 and not found_y:
+            guess[S_Y] = w & 0x7FF
+            guess[S_HAVE_Y] = 1
+            found_y = True
+        elif not found_base:
+            if kind == 0x4:
+                advance += 12
+            elif kind == 0x5:
+                advance += 8
+            elif kind == 0x3:
+                guess[S_BASE_X] = (w & 0x7FF) + advance
+                guess[S_POL] = (w >> 11) & 1
+                guess[S_HAVE_BASE] = 1
+                found_base = True
+        if found_y and found_base:
+            break
+    if not found_base:
+        guess[S_BASE_X] = state[S_BASE_X] + advance
+    return q, guess

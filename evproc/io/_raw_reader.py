@@ -9,16 +9,28 @@ decoded never depends on the chunk size. Each kernel call fills fresh output arr
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import ClassVar
 
 import numpy as np
 
 from evproc.errors import DecodeError
+from evproc.io import _evt3_kernel
 from evproc.events import P_DTYPE, T_DTYPE, XY_DTYPE, Events, Triggers
 from evproc.io.base import EventReader, ReaderSettings
 from evproc.io.raw_header import parse_header, read_header
 
 _MAX_NOTES = 5
+
+SPLIT_WORDS = 0
+"""Words per part of a two-thread decode step, or 0 for one thread (the default). With it set (e.g.
+1 << 21: 4 MiB of EVT 3.0), one thread decodes a part while a second decodes the next from a
+predicted state, which is checked once the first arrives there (a wrong prediction only costs a
+re-decode). Off by default: on this shared 2-core machine it added ~20 % CPU and ~180 MiB of peak
+memory and no wall-clock gain (no core was free), and ingest's compression already uses the
+second core; see docs/store.md."""
+SPLIT_EVENTS = 1 << 22
+"""Most events the second thread decodes ahead (52 MiB of output) before it waits to be joined."""
 
 BATCH_EVENTS = 1 << 18
 """Most events per yielded batch. 256 Ki events are 3.75 MiB of output: small enough to stay in the
@@ -91,6 +103,13 @@ class RawWordReader(EventReader):
         """What error code ``err`` at ``word`` means, for the message."""
         raise NotImplementedError
 
+    def _split_point(self, words: np.ndarray, start: int, state: np.ndarray) -> tuple[int, np.ndarray]:
+        """Where a second thread may start decoding ``words`` (>= start) and the state it predicts
+        there, or ``(-1, state)`` (one thread): EVT 3.0 has a predictor, other encodings not yet."""
+        if self.encoding == "evt3":
+            return _evt3_kernel.split_point(words, start, state)
+        return -1, state
+
     def _event_capacity(self, chunk_bytes: int) -> int:
         return min(max(chunk_bytes // 4, 16), BATCH_EVENTS) + self.max_events_per_word
 
@@ -114,7 +133,7 @@ class RawWordReader(EventReader):
         carry = 0
         buf_offset = self.data_offset  # file offset of buf[0], B
         self._fh = self.path.open("rb")
-        with self._fh as fh:
+        with self._fh as fh, ThreadPoolExecutor(max_workers=1, thread_name_prefix="evproc-decode") as pool:
             fh.seek(buf_offset)
             while True:
                 got = fh.readinto(memoryview(buf)[carry : carry + chunk_bytes])
@@ -125,27 +144,35 @@ class RawWordReader(EventReader):
                 words = buf[: n_words * wb].view(f"<u{wb}")
                 pos = 0
                 while pos < n_words:
-                    ev_t = np.empty(ev_cap, T_DTYPE)
-                    ev_x = np.empty(ev_cap, XY_DTYPE)
-                    ev_y = np.empty(ev_cap, XY_DTYPE)
-                    ev_p = np.empty(ev_cap, P_DTYPE)
-                    tr_t = np.empty(tr_cap, T_DTYPE)
-                    tr_id = np.empty(tr_cap, P_DTYPE)
-                    tr_value = np.empty(tr_cap, P_DTYPE)
-                    counters[:] = (0, 0, -1)
-                    pos, n, m, err = self._kernel(
-                        words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id, tr_value, counters
-                    )
-                    self._account(counters, buf_offset)
-                    if err:
-                        offset = buf_offset + pos * wb
-                        what = self._describe(int(err), int(words[pos]), state, width, height)
-                        raise DecodeError(f"{self.path}: {what} at byte offset {offset}")
-                    if n or m:
-                        yield (
-                            Events(ev_t[:n], ev_x[:n], ev_y[:n], ev_p[:n]),
-                            Triggers(tr_t[:m], tr_id[:m], tr_value[:m]),
+                    ahead = self._decode_ahead(pool, words, pos, n_words, state, width, height, skip,
+                                               ev_cap, tr_cap)
+                    end = ahead[0] if ahead else n_words
+                    while pos < end:
+                        ev_t = np.empty(ev_cap, T_DTYPE)
+                        ev_x = np.empty(ev_cap, XY_DTYPE)
+                        ev_y = np.empty(ev_cap, XY_DTYPE)
+                        ev_p = np.empty(ev_cap, P_DTYPE)
+                        tr_t = np.empty(tr_cap, T_DTYPE)
+                        tr_id = np.empty(tr_cap, P_DTYPE)
+                        tr_value = np.empty(tr_cap, P_DTYPE)
+                        counters[:] = (0, 0, -1)
+                        pos, n, m, err = self._kernel(
+                            words[:end], pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id,
+                            tr_value, counters
                         )
+                        self._account(counters, buf_offset)
+                        if err:
+                            self._raise(err, words, pos, buf_offset, state, width, height)
+                        if n or m:
+                            yield (
+                                Events(ev_t[:n], ev_x[:n], ev_y[:n], ev_p[:n]),
+                                Triggers(tr_t[:m], tr_id[:m], tr_value[:m]),
+                            )
+                    if ahead:
+                        # The first part ended in the state the second thread started from (or it did
+                        # not, and the next part is decoded again from the true state).
+                        pos, batches = self._join_ahead(ahead, state, words, buf_offset, width, height)
+                        yield from batches
                 carry = total - n_words * wb
                 buf[:carry] = buf[n_words * wb : total]
                 buf_offset += n_words * wb
@@ -158,6 +185,55 @@ class RawWordReader(EventReader):
                 raise DecodeError(f"{self.path}: {what}")
             self.stats.skipped_words += 1
             self._note(what)
+
+    def _raise(self, err, words, pos, buf_offset, state, width, height) -> None:
+        what = self._describe(int(err), int(words[pos]), state, width, height)
+        raise DecodeError(f"{self.path}: {what} at byte offset {buf_offset + pos * self.word_bytes}")
+
+    def _decode_ahead(self, pool, words, pos, n_words, state, width, height, skip, ev_cap, tr_cap):
+        """Start the second thread on the part after ``words[pos : pos + SPLIT_WORDS]``, if any.
+
+        Returns ``(q, predicted_state, future)`` (decoding in the first thread must stop at ``q``)
+        or None when the rest is too short to share or has no split point."""
+        if SPLIT_WORDS <= 0 or n_words - pos < 2 * SPLIT_WORDS:
+            return None
+        q, guess = self._split_point(words[pos:], SPLIT_WORDS, state)
+        if q < 0:
+            return None
+        q += pos
+        end = min(n_words, q + (q - pos))
+        start_state = guess.copy()
+
+        def second():
+            # Batch-sized outputs, as in the first thread: allocations the heap reuses, not fresh
+            # pages for every part.
+            batches, events, pos, err = [], 0, q, 0
+            counters = np.zeros(3, dtype=np.int64)
+            while pos < end and events < SPLIT_EVENTS and not err:
+                out = (np.empty(ev_cap, T_DTYPE), np.empty(ev_cap, XY_DTYPE), np.empty(ev_cap, XY_DTYPE),
+                       np.empty(ev_cap, P_DTYPE), np.empty(tr_cap, T_DTYPE), np.empty(tr_cap, P_DTYPE),
+                       np.empty(tr_cap, P_DTYPE))
+                counters[:] = (0, 0, -1)
+                pos, n, m, err = self._kernel(words[:end], pos, guess, width, height, skip, *out, counters)
+                batches.append((Events(out[0][:n], out[1][:n], out[2][:n], out[3][:n]),
+                                Triggers(out[4][:m], out[5][:m], out[6][:m]), counters.copy()))
+                events += n
+            return pos, err, batches, guess  # guess now holds the state at pos
+
+        return q, start_state, pool.submit(second)
+
+    def _join_ahead(self, ahead, state, words, buf_offset, width, height):
+        """Accept the second thread's part if it started from the true state; ``(next_pos, batches)``."""
+        q, start_state, future = ahead
+        next_pos, err, batches, end_state = future.result()
+        if not np.array_equal(start_state, state):
+            return q, []
+        for _, _, counters in batches:
+            self._account(counters, buf_offset)
+        state[:] = end_state
+        if err:
+            self._raise(err, words, next_pos, buf_offset, state, width, height)
+        return next_pos, [(ev, tr) for ev, tr, _ in batches if len(ev) or len(tr)]
 
     def _account(self, counters: np.ndarray, buf_offset: int) -> None:
         skipped = int(counters[0])

@@ -26,12 +26,19 @@ class StoreSettings:
     """Entries per chunk of ``index/ms_to_idx`` (65 s of recording), entries."""
     trigger_chunk: int = 2**16
     """Triggers per chunk of ``triggers/*``, triggers."""
+    in_flight_chunks: int = 2
+    """Write units (chunks or shards) queued per column while the writer threads compress, units."""
+    chunk_writes: str = "direct"
+    """'zarr': chunks go through zarr's array writes; 'direct': unsharded chunks are blosc-encoded
+    by the writer and saved under their zarr chunk keys (same content, ~30 % less write CPU)."""
 
     def __post_init__(self) -> None:
-        for name in ("chunk_events", "shard_chunks", "ms_index_chunk", "trigger_chunk"):
+        for name in ("chunk_events", "shard_chunks", "ms_index_chunk", "trigger_chunk", "in_flight_chunks"):
             if int(getattr(self, name)) < 1:
                 raise StoreError(f"StoreSettings.{name} must be >= 1, got {getattr(self, name)}")
         if self.cname not in ("lz4", "zstd"):
             raise StoreError(f"StoreSettings.cname must be 'lz4' or 'zstd', got {self.cname!r}")
+        if self.chunk_writes not in ("zarr", "direct"):
+            raise StoreError(f"StoreSettings.chunk_writes must be 'zarr' or 'direct', got {self.chunk_writes!r}")
         if not 1 <= self.clevel <= 9:
             raise StoreError(f"StoreSettings.clevel must be in 1..9, got {self.clevel}")

@@ -1,7 +1,8 @@
 """Streaming writer of the zarr v3 event store (layout in docs/store.md).
 
 Appends are buffered into whole chunks (or whole shards) before they reach zarr, so every chunk
-is compressed and written exactly once and memory stays at one buffer per column. The
+is compressed and written exactly once, by a writer thread per column while the caller goes on
+decoding; memory stays at ``in_flight_chunks + 1`` buffers per column. The
 ``index/ms_to_idx`` table (DSEC convention) is built incrementally from each appended batch, so
 finalizing never reloads ``t``. ``complete: true`` is the last attribute written; an interrupted
 writer leaves ``complete: false`` and :func:`evproc.store.open_store` refuses the store.
@@ -10,12 +11,15 @@ writer leaves ``complete: false`` and :func:`evproc.store.open_store` refuses th
 from __future__ import annotations
 
 import shutil
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import zarr
+from numcodecs import Blosc
 from zarr.codecs import BloscCodec
+from zarr.storage import LocalStore
 
 from evproc.errors import StoreError
 from evproc.events import P_DTYPE, T_DTYPE, XY_DTYPE, Events, Triggers
@@ -29,11 +33,48 @@ def _blosc(settings: StoreSettings, shuffle: str) -> BloscCodec:
     return BloscCodec(cname=settings.cname, clevel=settings.clevel, shuffle=shuffle)
 
 
+_SHUFFLE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}
+
+
+class _DirectChunks:
+    """Encodes whole chunks of an unsharded array itself and writes them as the array's chunk files.
+
+    The codec (``bytes`` little-endian, then blosc) is read back from the array's own metadata and
+    the file name from its chunk key encoding, so plain zarr reads exactly what it would have
+    written; only zarr's per-chunk overhead (buffer copies, event-loop hops: ~30 % of the
+    write's CPU time) is skipped. The array's shape is set once, at the end.
+    """
+
+    def __init__(self, array: zarr.Array) -> None:
+        store = array.store_path.store
+        if not isinstance(store, LocalStore):
+            raise StoreError(f"direct chunk writes need a local store, not {type(store).__name__}")
+        self._metadata = array.metadata
+        (blosc,) = [c.to_dict()["configuration"] for c in array.metadata.codecs if c.to_dict()["name"] == "blosc"]
+        self._codec = Blosc(cname=blosc["cname"], clevel=blosc["clevel"], shuffle=_SHUFFLE[blosc["shuffle"]],
+                            blocksize=blosc["blocksize"], typesize=blosc["typesize"])
+        self._root = Path(store.root) / array.path
+        self._dirs: set[Path] = set()
+
+    def write(self, index: int, values: np.ndarray) -> None:
+        path = self._root / self._metadata.encode_chunk_key((index,))
+        if path.parent not in self._dirs:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._dirs.add(path.parent)
+        path.write_bytes(self._codec.encode(np.ascontiguousarray(values, values.dtype.newbyteorder("<"))))
+
+
 class _Column:
-    """One appendable 1-D zarr array fed through a fixed-size buffer of whole write units."""
+    """One appendable 1-D zarr array fed through fixed-size buffers of whole write units.
+
+    A full unit is handed to this column's own writer thread (blosc releases the GIL), so
+    compression and the zarr write overlap with decoding; one thread per column keeps every
+    column's writes (and its resizes) in order. At most ``in_flight`` units wait per column,
+    which bounds memory to ``in_flight + 1`` buffers and pushes back on a fast producer.
+    """
 
     def __init__(self, group: zarr.Group, name: str, dtype: np.dtype, chunk: int, shard_chunks: int,
-                 compressor: BloscCodec) -> None:
+                 compressor: BloscCodec, in_flight: int, direct: bool) -> None:
         shards = (chunk * shard_chunks,) if shard_chunks > 1 else None
         # write_empty_chunks: every chunk is stored (no all-zero p chunk goes missing) and zarr skips
         # its per-chunk "equals fill value" scan, which cost as much as the compression.
@@ -41,10 +82,16 @@ class _Column:
                                         compressors=[compressor], fill_value=0,
                                         config={"write_empty_chunks": True})
         self.unit = chunk * shard_chunks
+        self.dtype = dtype
         self.buffer = np.empty(self.unit, dtype)
         self.filled = 0
         self.written = 0
         self.capacity = 0
+        self.in_flight = in_flight
+        self._pending: deque[tuple[Future, np.ndarray]] = deque()
+        self._spare: list[np.ndarray] = []
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"evproc-store-{name}")
+        self._direct = _DirectChunks(self.array) if direct and shard_chunks == 1 else None
 
     def append(self, values: np.ndarray) -> None:
         pos = 0
@@ -57,23 +104,49 @@ class _Column:
                 self.flush()
 
     def flush(self) -> None:
+        """Hand the buffered values to the writer thread and continue in another buffer."""
         if self.filled == 0:
             return
         end = self.written + self.filled
-        if end > self.capacity:
-            # Grow geometrically: each resize rewrites the array metadata, which cost as much as
-            # compressing a chunk when done per chunk. close() trims to the written length.
-            self.capacity = max(end, 2 * self.capacity, 8 * self.unit)
-            self.array.resize((self.capacity,))
-        self.array[self.written : end] = self.buffer[: self.filled]
+        full = self.buffer
+        if self._direct is not None:
+            # The array keeps shape 0 until close(): direct chunks need no resize on the way.
+            full[self.filled :] = 0  # a last, partial chunk is stored padded with the fill value
+            self._submit(self._direct.write, self.written // self.unit, full, buffer=full)
+        else:
+            if end > self.capacity:
+                # Grow geometrically: each resize rewrites the array metadata, which cost as much as
+                # compressing a chunk when done per chunk. close() trims to the written length.
+                self.capacity = max(end, 2 * self.capacity, 8 * self.unit)
+                self._submit(self.array.resize, (self.capacity,))
+            self._submit(self.array.__setitem__, slice(self.written, end), full[: self.filled], buffer=full)
         self.written = end
         self.filled = 0
+        self.buffer = self._spare.pop() if self._spare else np.empty(self.unit, self.dtype)
+
+    def _submit(self, fn, *args, buffer: np.ndarray | None = None) -> None:
+        while len(self._pending) >= self.in_flight or (self._pending and self._pending[0][0].done()):
+            self._retire()
+        self._pending.append((self._thread.submit(fn, *args), buffer))
+
+    def _retire(self) -> None:
+        future, buffer = self._pending.popleft()
+        future.result()  # re-raises a failed write here, in the appending thread
+        if buffer is not None:
+            self._spare.append(buffer)
 
     def close(self) -> None:
-        """Flush the last (partial) chunk and trim the array to the written length."""
+        """Flush the last (partial) chunk, wait for every write, trim the array to the written length."""
         self.flush()
+        while self._pending:
+            self._retire()
+        self._thread.shutdown()
         if self.array.shape[0] != self.written:
             self.array.resize((self.written,))
+
+    def abandon(self) -> None:
+        """Wait for queued writes without raising (the store is left incomplete)."""
+        self._thread.shutdown(wait=True, cancel_futures=True)
 
 
 class StoreWriter:
@@ -85,17 +158,19 @@ class StoreWriter:
         self.settings = settings
         c, s = settings.chunk_events, settings.shard_chunks
         ev = group.require_group("events")
-        self._t = _Column(ev, "t", T_DTYPE, c, s, _blosc(settings, "shuffle"))
-        self._x = _Column(ev, "x", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"))
-        self._y = _Column(ev, "y", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"))
-        self._p = _Column(ev, "p", P_DTYPE, c, s, _blosc(settings, "bitshuffle"))
+        f, d = settings.in_flight_chunks, settings.chunk_writes == "direct"
+        self._t = _Column(ev, "t", T_DTYPE, c, s, _blosc(settings, "shuffle"), f, d)
+        self._x = _Column(ev, "x", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d)
+        self._y = _Column(ev, "y", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d)
+        self._p = _Column(ev, "p", P_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d)
         tg = group.require_group("triggers")
         tc = settings.trigger_chunk
-        self._tr_t = _Column(tg, "t", T_DTYPE, tc, 1, _blosc(settings, "shuffle"))
-        self._tr_id = _Column(tg, "id", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"))
-        self._tr_value = _Column(tg, "value", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"))
+        self._tr_t = _Column(tg, "t", T_DTYPE, tc, 1, _blosc(settings, "shuffle"), f, d)
+        self._tr_id = _Column(tg, "id", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d)
+        self._tr_value = _Column(tg, "value", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d)
         ix = group.require_group("index")
-        self._ms = _Column(ix, "ms_to_idx", T_DTYPE, settings.ms_index_chunk, 1, _blosc(settings, "shuffle"))
+        self._ms = _Column(ix, "ms_to_idx", T_DTYPE, settings.ms_index_chunk, 1, _blosc(settings, "shuffle"), f, d)
+        self._columns = (self._t, self._x, self._y, self._p, self._tr_t, self._tr_id, self._tr_value, self._ms)
         self.n_events = 0
         self.t_first_us: int | None = None
         self.t_last_us: int | None = None
@@ -104,7 +179,6 @@ class StoreWriter:
         self._width = int(group.attrs["width"])
         self._height = int(group.attrs["height"])
         self.finalized = False
-        self._pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="evproc-store")
 
     @classmethod
     def create(cls, path: str | Path, *, width: int, height: int, source_name: str, source_format: str,
@@ -141,26 +215,24 @@ class StoreWriter:
         n = len(events)
         if n == 0:
             return
-        t = np.asarray(events.t, T_DTYPE)
+        t, x, y, p = (np.asarray(events.t, T_DTYPE), np.asarray(events.x, XY_DTYPE),
+                      np.asarray(events.y, XY_DTYPE), np.asarray(events.p, P_DTYPE))
         if np.any(t[1:] < t[:-1]):
             bad = int(np.flatnonzero(t[1:] < t[:-1])[0]) + 1
             raise StoreError(f"{self.path}: t decreases inside the appended batch at event {self.n_events + bad}")
         if self.t_last_us is not None and t[0] < self.t_last_us:
             raise StoreError(f"{self.path}: appended t={int(t[0])} us precedes the stored t={self.t_last_us} us "
                              f"(event {self.n_events})")
-        if int(events.x.max()) >= self._width or int(events.y.max()) >= self._height:
+        if int(x.max()) >= self._width or int(y.max()) >= self._height:
             raise StoreError(f"{self.path}: events outside the {self._width}x{self._height} px sensor "
                              f"in the batch starting at event {self.n_events}")
-        if int(events.p.max()) > 1:
+        if int(p.max()) > 1:
             raise StoreError(f"{self.path}: polarity > 1 in the batch starting at event {self.n_events}")
         if self.t_first_us is None:
             self.t_first_us = int(t[0])
         self._index_ms(t)
-        # The four columns compress in parallel threads (blosc releases the GIL).
-        columns = (self._t, self._x, self._y, self._p)
-        values = (t, np.asarray(events.x, XY_DTYPE), np.asarray(events.y, XY_DTYPE), np.asarray(events.p, P_DTYPE))
-        for future in [self._pool.submit(c.append, v) for c, v in zip(columns, values)]:
-            future.result()
+        for column, values in ((self._t, t), (self._x, x), (self._y, y), (self._p, p)):
+            column.append(values)
         self.n_events += n
         self.t_last_us = int(t[-1])
 
@@ -198,7 +270,7 @@ class StoreWriter:
         reserved = {"complete", "evproc_store_version", "width", "height"} & set(extra_attrs or {})
         if reserved:
             raise StoreError(f"{self.path}: extra_attrs may not set {sorted(reserved)}")
-        for col in (self._t, self._x, self._y, self._p, self._tr_t, self._tr_id, self._tr_value, self._ms):
+        for col in self._columns:
             col.close()
         attrs = dict(extra_attrs or {})
         attrs.setdefault("skipped", 0)
@@ -215,7 +287,6 @@ class StoreWriter:
         self._group.attrs.put(merged)
         self._group.attrs["complete"] = True
         self.finalized = True
-        self._pool.shutdown()
 
     def _check_open(self) -> None:
         if self.finalized:
@@ -228,5 +299,7 @@ class StoreWriter:
         # An exception leaves the store incomplete on purpose; a clean exit finalizes it.
         if exc_type is None and not self.finalized:
             self.finalize()
-        self._pool.shutdown()
+        elif not self.finalized:
+            for col in self._columns:
+                col.abandon()
 

@@ -213,7 +213,10 @@ def test_missing_and_foreign_paths(tmp_path):
 
 
 def test_writes_are_whole_chunks(tmp_path, rng, monkeypatch):
-    """Appends of any size reach zarr as whole chunks (only the last may be partial)."""
+    """Appends of any size reach zarr as whole chunks (only the last may be partial).
+
+    This spies on zarr's own array writes, so it runs the 'zarr' write path; the 'direct' path's
+    whole-chunk property is checked in test_direct_chunks.py."""
     writes = []
     original = zarr.Array.__setitem__
 
@@ -224,7 +227,7 @@ def test_writes_are_whole_chunks(tmp_path, rng, monkeypatch):
 
     monkeypatch.setattr(zarr.Array, "__setitem__", spy)
     events = make_events(rng, 10_500)
-    write_store(tmp_path / "w.zarr", events, rng, settings=StoreSettings(chunk_events=1000))
+    write_store(tmp_path / "w.zarr", events, rng, settings=StoreSettings(chunk_events=1000, chunk_writes="zarr"))
     for col in ("t", "x", "y", "p"):
         spans = [(a, b) for path, a, b in writes if path == f"events/{col}"]
         assert spans == [(i, min(i + 1000, 10_500)) for i in range(0, 10_500, 1000)]
