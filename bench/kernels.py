@@ -3,8 +3,9 @@
 Synthetic blinking LED blobs (UVDAR-like 1-4 kHz, bursts of events per edge) on a 1280x720 sensor
 with uniform background noise. The JAX stage (one jitted call) is timed against a numpy/scipy
 reference measured in the same run (np.bincount per window, the same band, scipy.ndimage.label,
-scipy.ndimage statistics), and the components found are compared. A second table times labelling
-per dense frame against scipy.ndimage.label. Run: ``python bench/kernels.py [--duration-ms 200]``;
+scipy.ndimage statistics), and the components found are compared; each kernel is then timed
+alone (wall and process CPU time: CPU time is steadier on a shared machine). A second table
+times labelling per dense frame against scipy.ndimage.label. Run: ``python bench/kernels.py [--duration-ms 200]``;
 JAX_PLATFORMS=cuda runs the JAX side on a GPU (see bench/gpu.sh).
 """
 
@@ -64,6 +65,47 @@ def timed(fn, repeat):
     return best, out
 
 
+def blob_weights(both, src):
+    """(W, P) counts gathered at (W, L) ``compact_pixels`` sources (P = padding -> 0), without
+    concatenating a zero column (a copy of the whole count table)."""
+    P = both.shape[-1]
+    return jnp.where(src < P, jnp.take_along_axis(both, jnp.minimum(src, P - 1), axis=1), 0)
+
+
+def timed_cpu(fn, repeat):
+    """Best process CPU time of ``repeat`` calls, s (all threads; steadier than wall time on a shared machine)."""
+    jax.block_until_ready(fn())
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.process_time()
+        jax.block_until_ready(fn())
+        best = min(best, time.process_time() - t0)
+    return best
+
+
+def breakdown(chunk, cs: CountSettings, bp: BandpassSettings, ls: LabelSettings, label_px: int, repeat: int):
+    """Each kernel of the stage jitted and timed on its own: ``[(name, wall s, cpu s)]``."""
+    n_pix = cs.width * cs.height
+    count = jax.jit(lambda c: count_windows(c, cs).both)
+    counts = count_windows(chunk, cs)
+    band = jax.jit(lambda both: band_pass(both, cs.window_us, bp))
+    mask = band(counts.both)
+    compact = jax.jit(lambda pid, m: compact_pixels(jnp.broadcast_to(pid, m.shape), m, label_px, n_pix))
+    ids, src, _ = compact(counts.pixel_ids, mask)
+    label = jax.jit(lambda i: label_pixels(i, i < n_pix, cs.width, cs.height, ls).labels)
+    labels = label(ids)
+
+    @jax.jit
+    def stats(i, lab, s, both):
+        weights = blob_weights(both, s)
+        return component_stats(i, lab, weights, cs.width, cs.height, ls.max_components)
+
+    steps = [("count_windows (both)", lambda: count(chunk)), ("band_pass", lambda: band(counts.both)),
+             ("compact_pixels", lambda: compact(counts.pixel_ids, mask)), ("label_pixels", lambda: label(ids)),
+             ("component_stats", lambda: stats(ids, labels, src, counts.both))]
+    return [(name, timed(fn, repeat)[0], timed_cpu(fn, repeat)) for name, fn in steps]
+
+
 def make_stage(cs: CountSettings, bp: BandpassSettings, ls: LabelSettings, label_px: int):
     @jax.jit
     def stage(chunk):
@@ -72,8 +114,7 @@ def make_stage(cs: CountSettings, bp: BandpassSettings, ls: LabelSettings, label
         ids, src, too_many = compact_pixels(jnp.broadcast_to(counts.pixel_ids, mask.shape), mask, label_px,
                                             cs.width * cs.height)
         res = label_pixels(ids, ids < cs.width * cs.height, cs.width, cs.height, ls)
-        padded = jnp.concatenate([counts.both, jnp.zeros_like(counts.both[:, :1])], axis=1)
-        weights = jnp.take_along_axis(padded, src, axis=1)
+        weights = blob_weights(counts.both, src)
         stats = component_stats(ids, res.labels, weights, cs.width, cs.height, ls.max_components)
         return stats, res.n_components, counts.overflow | too_many.any() | res.overflow.any()
 
@@ -148,6 +189,11 @@ def main() -> None:
     print(f"{'count+bandpass+label+stats':<34}{t_jax:>10.4f}{t_ref:>10.4f}{n / t_jax / 1e6:>12.1f}"
           f"{n / t_ref / 1e6:>12.1f}{t_ref / t_jax:>10.2f}")
     print(f"components per window {n_comp.tolist()}  agree with scipy: {agree}  overflow: {bool(overflow)}")
+    cpu_stage = timed_cpu(lambda: stage(chunk), a.repeat)
+    print(f"{'per kernel, jitted alone':<34}{'wall ms':>10}{'cpu ms':>10}{'% stage cpu':>12}")
+    for name, wall, cpu in breakdown(chunk, cs, bp, ls, a.label_pixels, a.repeat):
+        print(f"  {name:<32}{wall * 1e3:>10.2f}{cpu * 1e3:>10.2f}{100 * cpu / cpu_stage:>12.0f}")
+    print(f"  {'whole stage (one jit)':<32}{t_jax * 1e3:>10.2f}{cpu_stage * 1e3:>10.2f}{100:>12.0f}")
 
     # Labelling per dense frame (the band-passed masks) against scipy.ndimage.label.
     dense = jnp.asarray(masks)

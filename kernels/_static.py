@@ -136,7 +136,7 @@ def compact_indices(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
     n = mask.shape[-1]
     for block in _SPARSE_BLOCKS:
         blocks = min(-(-n // block), size)
-        if n % block == 0 and 4 * blocks * block <= n:
+        if n % block == 0 and 2 * blocks * block <= n:
             return _compact_two_level(mask, size, blocks, block)
     rank = prefix_count(mask)
     count = rank[..., -1] if n else jnp.zeros(mask.shape[:-1], jnp.int32)

@@ -89,7 +89,10 @@ def _label_batch(ids, valid, width, height, s: LabelSettings) -> Labels:
     valid = valid & (ids < width * height)
     u, v = jax.vmap(lambda i, ok: _neighbour_edges(i, ok, width, s.connectivity))(ids, valid)
     offset = (jnp.arange(B, dtype=jnp.int32) * P)[:, None]
-    f, converged = _fastsv((u + offset).reshape(-1), (v + offset).reshape(-1), B * P, s.max_iter)
+    # Every candidate neighbour precedes its pixel, so pointing each pixel at its smallest one keeps
+    # f[i] <= i and starts FastSV from a forest instead of singletons (fewer iterations).
+    f0 = v.reshape(B, -1, P).min(axis=1) + offset
+    f, converged = _fastsv((u + offset).reshape(-1), (v + offset).reshape(-1), f0.reshape(-1), s.max_iter)
     f = f.reshape(B, P) - offset  # hooking never crosses rows: no edges between them
     root = valid & (f == jnp.arange(P, dtype=jnp.int32))
     rank = prefix_count(root)
@@ -100,23 +103,30 @@ def _label_batch(ids, valid, width, height, s: LabelSettings) -> Labels:
 
 
 def _neighbour_edges(ids, valid, width, connectivity):
-    """Edges (u, v) to the already-scanned neighbours; missing neighbours become self-loops."""
+    """Edges (u, v) to the already-scanned neighbours; missing neighbours become self-loops.
+
+    ``ids`` are sorted and unique, so the left neighbour can only sit at ``i - 1``, and the
+    up-left, up and up-right ones (consecutive ids) only among the 3 entries from the position
+    ``j`` of the first id >= up-left: one ``searchsorted`` per pixel instead of one per neighbour.
+    """
     P = ids.shape[0]
     idx = jnp.arange(P, dtype=jnp.int32)
     x = ids % width
-    offsets = [(0, -1), (-1, 0)] + ([(-1, -1), (-1, 1)] if connectivity == 8 else [])
+    reach = 1 if connectivity == 8 else 0
+    j0 = jnp.searchsorted(ids, ids - width - reach).astype(jnp.int32)
     vs = []
-    for dy, dx in offsets:
-        nid = ids + dy * width + dx
-        inside = valid & (x + dx >= 0) & (x + dx < width) & (nid >= 0)
-        j = jnp.minimum(jnp.searchsorted(ids, nid).astype(jnp.int32), P - 1)
-        vs.append(jnp.where(inside & (ids[j] == nid) & valid[j], j, idx))
-    return jnp.tile(idx, len(offsets)), jnp.concatenate(vs)
+    for k, dy in [(-1, 0)] + [(k, -1) for k in range(2 * reach + 1)]:
+        j = jnp.clip(idx - 1 if dy == 0 else j0 + k, 0, P - 1)
+        dx = ids[j] - ids - dy * width  # column offset of the candidate if it is in row y + dy
+        allowed = dx == -1 if dy == 0 else jnp.abs(dx) <= reach
+        inside = valid & allowed & (x + dx >= 0) & (x + dx < width) & (j != idx)
+        vs.append(jnp.where(inside & valid[j], j, idx))
+    return jnp.tile(idx, len(vs)), jnp.concatenate(vs)
 
 
-def _fastsv(u, v, n, max_iter):
-    """FastSV on edges (u, v) of n nodes -> (parent (n,) = smallest node of the component, converged)."""
-    idx = jnp.arange(n, dtype=jnp.int32)
+def _fastsv(u, v, f0, max_iter):
+    """FastSV on edges (u, v) from parents f0 (n,) with f0[i] <= i, each an edge endpoint or i
+    -> (parent (n,) = smallest node of the component, converged)."""
 
     def body(state):
         f, it, _ = state
@@ -128,7 +138,7 @@ def _fastsv(u, v, n, max_iter):
         return fn, it + 1, jnp.any(fn != f)
 
     f, _, changed = jax.lax.while_loop(lambda st: st[2] & (st[1] < max_iter), body,
-                                       (idx, jnp.int32(0), jnp.bool_(True)))
+                                       (f0, jnp.int32(0), jnp.bool_(True)))
     return f, ~changed
 
 

@@ -114,14 +114,18 @@ def active_pixels(pix: jax.Array, keep: jax.Array, n_pix: int, max_pixels: int):
     """
     target = jnp.where(keep, pix, n_pix)
     occupied = jnp.zeros(n_pix, jnp.bool_).at[target].set(True, mode="drop")
-    # An O(H*W) prefix count compacts the active set without sorting the events.
-    rank = prefix_count(occupied) - 1
+    # An O(H*W) prefix count compacts the active set without sorting the events. The cond (which
+    # also skips empty chunks) materializes it: fused into the per-event gather below, XLA CPU
+    # re-evaluates every level of the blocked prefix sum per event (an optimization_barrier is
+    # dropped by the compiler); measured 1.5x faster for the whole function.
+    rank = jax.lax.cond(keep.any(), lambda o: prefix_count(o) - 1,
+                        lambda o: jnp.full(o.shape, -1, jnp.int32), occupied)
     n_active = rank[-1] + 1
-    dest = jnp.where(occupied & (rank < max_pixels), rank, max_pixels)
-    ids = jnp.full(max_pixels, n_pix, jnp.int32).at[dest].set(jnp.arange(n_pix, dtype=jnp.int32), mode="drop")
     slot = jnp.where(keep, rank[jnp.minimum(pix, n_pix - 1)], max_pixels)
-    slot = jnp.where(slot < max_pixels, slot, max_pixels)
-    return ids, slot.astype(jnp.int32), n_active
+    slot = jnp.where(slot < max_pixels, slot, max_pixels).astype(jnp.int32)
+    # Scattering from the events (duplicates write the same id) touches N entries, not all H*W.
+    ids = jnp.full(max_pixels, n_pix, jnp.int32).at[slot].set(pix.astype(jnp.int32), mode="drop")
+    return ids, slot, n_active
 
 
 def count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
@@ -146,23 +150,27 @@ def _count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
     t = chunk.t_rel.astype(jnp.int32)
     x = chunk.x.astype(jnp.int32)
     y = chunk.y.astype(jnp.int32)
-    bin_idx = t // s.bin_us
+    # Truncating division (t < 0 is dropped by keep) skips floor_divide's sign fix-up pass.
+    bin_idx = jax.lax.div(t, jnp.int32(s.bin_us))
     keep = (chunk.valid & (t >= 0) & (bin_idx < s.n_bins) & (x >= 0) & (x < s.width) & (y >= 0) & (y < s.height))
     pix = jnp.where(keep, y * s.width + x, 0)
     ids, slot, n_active = active_pixels(pix, keep, n_pix, s.max_pixels)
-    on = (chunk.p != 0).astype(jnp.int32)
+    on = chunk.p != 0
     P = s.max_pixels
-    # One scatter-add over (bin, polarity, slot); overflowed / ignored events have slot == P
-    # and fall outside the flat range through a large index (mode="drop").
-    flat = jnp.where(slot < P, (bin_idx * 2 + on) * P + slot, s.n_bins * 2 * P)
-    per_bin = jnp.zeros(s.n_bins * 2 * P, jnp.int32).at[flat].add(1, mode="drop").reshape(s.n_bins, 2, P)
+    # Two (bin, slot) scatter-adds, all events and ON events (OFF = all - ON), rather than one
+    # over (bin, polarity, slot): a caller using only ``both`` lets XLA drop the ON table, which
+    # halves the zero-filled table (its fill costs more than the scatter on CPU). Overflowed /
+    # ignored events have slot == P and fall outside the flat range (mode="drop").
+    flat = jnp.where(slot < P, bin_idx * P + slot, s.n_bins * P)
+    zeros = jnp.zeros(s.n_bins * P, jnp.int32)
+    per_bin_all = zeros.at[flat].add(1, mode="drop").reshape(s.n_bins, P)
+    per_bin_on = zeros.at[jnp.where(on, flat, s.n_bins * P)].add(1, mode="drop").reshape(s.n_bins, P)
+    per_bin_off = per_bin_all - per_bin_on
     if s.frame_binary:
-        per_bin_both = (per_bin.sum(axis=1) > 0).astype(jnp.int32)
-        per_bin = (per_bin > 0).astype(jnp.int32)
-    else:
-        per_bin_both = per_bin.sum(axis=1)
-    off_w, on_w = (_window_sums(per_bin[:, i], s) for i in (0, 1))
-    return SparseCounts(ids, n_active, on_w, off_w, _window_sums(per_bin_both, s), n_active > P, s.width, s.height)
+        per_bin_all, per_bin_on, per_bin_off = ((a > 0).astype(jnp.int32)
+                                                for a in (per_bin_all, per_bin_on, per_bin_off))
+    on_w, off_w = _window_sums(per_bin_on, s), _window_sums(per_bin_off, s)
+    return SparseCounts(ids, n_active, on_w, off_w, _window_sums(per_bin_all, s), n_active > P, s.width, s.height)
 
 
 def _window_sums(per_bin: jax.Array, s: CountSettings) -> jax.Array:
@@ -172,7 +180,7 @@ def _window_sums(per_bin: jax.Array, s: CountSettings) -> jax.Array:
     if a <= 8:
         # Few bins per window: a strided slices beat a prefix sum over all bins.
         return sum(per_bin[j: j + b * (s.n_windows - 1) + 1: b] for j in range(a))
-    csum = jnp.concatenate([jnp.zeros_like(per_bin[:1]), jnp.cumsum(per_bin, axis=0)], axis=0)
+    csum = jnp.concatenate([jnp.zeros_like(per_bin[:1]), jnp.cumsum(per_bin, axis=0, dtype=per_bin.dtype)], axis=0)
     start = jnp.arange(s.n_windows) * b
     return csum[start + a] - csum[start]
 

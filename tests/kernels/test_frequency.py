@@ -34,8 +34,10 @@ FREQS = [10.0, 40.0, 1000.0, 4000.0, 20000.0]
 
 
 def layout(freq_hz):
-    """(span_us, bin_us): 20 periods (at least 20 ms), 20 bins per period."""
-    return int(max(20e6 / freq_hz, 20_000)), max(1, int(1e6 / freq_hz / 20))
+    """(span_us, bin_us): 20 periods (at least 20 ms), 20 bins per period; the span is a whole
+    number of bins, so the spectrum's n_bins * bin_us covers every event."""
+    bin_us = max(1, int(1e6 / freq_hz / 20))
+    return int(max(20e6 / freq_hz, 20_000)) // bin_us * bin_us, bin_us
 
 
 @pytest.mark.parametrize("freq_hz", FREQS)
