@@ -1,8 +1,10 @@
-"""P3P throughput: batched JAX solver vs PoseLib and OpenCV called from Python, same problems, same run.
+"""P3P throughput: batched JAX solver (float64, float32) vs PoseLib and OpenCV called from Python, same
+problems, same run (the machine is shared: compare the printed ratios, not absolute rates across runs).
 
-Published native numbers for context (single core, not measured here): PoseLib p3p (Ding et al. 2023)
-~0.1-0.2 us per solve; Lambda Twist (Persson & Nordberg 2018) ~0.3 us; OpenCV solveP3P ~1-3 us.
-Usage: python bench/p3p.py [--n 200000] [--n-ref 2000]
+Published native numbers for context (single core, C++, not measured here): PoseLib p3p (Ding et al.
+2023) ~0.1-0.2 us per solve (5-10 M solves/s); Lambda Twist (Persson & Nordberg 2018) ~0.3 us
+(~3 M solves/s); OpenCV solveP3P ~1-3 us (0.3-1 M solves/s).
+Usage: python bench/p3p.py [--n 200000] [--n-ref 2000] [--repeat 3]
 """
 
 import argparse
@@ -27,17 +29,27 @@ def problems(n, seed=0):
     return b, X
 
 
+def batched_rate(b, X, dtype, repeat):
+    """Best-of-``repeat`` solves/s of the jitted solver on device-resident inputs (compile excluded)."""
+    bj, Xj = jax.device_put(b.astype(dtype)), jax.device_put(X.astype(dtype))
+    jax.block_until_ready(p3p(bj, Xj))  # compile
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(p3p(bj, Xj))
+        best = min(best, time.perf_counter() - t0)
+    return len(b) / best
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=200_000, help="problems for the batched solver")
     ap.add_argument("--n-ref", type=int, default=2_000, help="problems for the per-call references")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs of the batched solver (best kept)")
     args = ap.parse_args()
     b, X = problems(args.n)
-    bj, Xj = jax.device_put(b), jax.device_put(X)
-    jax.block_until_ready(p3p(bj, Xj))  # compile
-    t0 = time.perf_counter()
-    jax.block_until_ready(p3p(bj, Xj))
-    ours = args.n / (time.perf_counter() - t0)
+    ours64 = batched_rate(b, X, np.float64, args.repeat)
+    ours32 = batched_rate(b, X, np.float32, args.repeat)
     m = args.n_ref
     t0 = time.perf_counter()
     for i in range(m):
@@ -48,9 +60,14 @@ def main():
     for i in range(m):
         cv2.solveP3P(X[i].reshape(-1, 1, 3), uv[i].reshape(-1, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
     cvr = m / (time.perf_counter() - t0)
-    print(f"evproc p3p (jax, batched {args.n}): {ours / 1e6:.3f} M solves/s")
-    print(f"poselib.p3p (python loop):         {pl / 1e6:.3f} M solves/s  -> ratio ours/poselib {ours / pl:.2f}")
-    print(f"cv2.solveP3P (python loop):        {cvr / 1e6:.3f} M solves/s  -> ratio ours/opencv {ours / cvr:.2f}")
+    print(f"evproc p3p float64 (jax, batched {args.n}): {ours64 / 1e6:.3f} M solves/s")
+    print(f"evproc p3p float32 (jax, batched {args.n}): {ours32 / 1e6:.3f} M solves/s")
+    for name, ref in (("poselib.p3p", pl), ("cv2.solveP3P", cvr)):
+        print(
+            f"{name + ' (python loop):':29s}{ref / 1e6:.3f} M solves/s  -> ours/{name.split('.')[0]}: "
+            f"float64 {ours64 / ref:.1f}x, float32 {ours32 / ref:.1f}x"
+        )
+    print("published native (C++, 1 core): poselib p3p 5-10 M/s, lambda twist ~3 M/s, opencv 0.3-1 M/s")
 
 
 if __name__ == "__main__":

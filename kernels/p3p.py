@@ -10,7 +10,7 @@ each line with one of the quadrics (a quadratic in tau = ratio of depths, eq. (1
 Twist (Persson & Nordberg, ECCV 2018, section 3.6), the depths are polished by Gauss-Newton on the three
 distance equations before the pose is composed as R = [v1 v2 v1 x v2] [X01 X02 X01 x X02]^-1.
 This follows the structure of PoseLib's ``p3p.cc`` but is written branch-free so that every problem of
-a batch runs the same instructions; the solutions axis leads internally ((4, *) arrays).
+a batch runs the same instructions; internally arrays are (4, N) or (N,): problems last.
 
 Preconditions: ``bearings`` are bearing vectors in the camera frame (normalized here); ``points_w`` are
 three distinct, non-collinear world points. Degenerate problems (collinear or repeated points, repeated
@@ -21,11 +21,16 @@ solutions carries no meaning.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from jax import Array
 
 _REFINE_STEPS = 5  # Lambda Twist section 3.6 / PoseLib: a few Gauss-Newton steps reach round-off
+# Problems per block: the ~100 materialized (4, block) intermediates of one block stay in L2 cache
+# (measured 1.5x over one unblocked pass at 65536 problems, float64; 16384 is slower).
+_BLOCK = 4096
 
 
 def _dot(a, b):
@@ -119,7 +124,7 @@ def _line_depths(p, a, b, a01, a12, m01, m02, m12, eps):
     return (d0, d1, d2), valid
 
 
-def _refine_depths(d, a01, a02, a12, m01, m02, m12):
+def _refine_depths(d, a01, a02, a12, m01, m02, m12, stage):
     """Gauss-Newton on the three distance equations (closed-form inverse of the 3x3 Jacobian)."""
     l1, l2, l3 = d
     for _ in range(_REFINE_STEPS):
@@ -137,21 +142,42 @@ def _refine_depths(d, a01, a02, a12, m01, m02, m12):
         l1 = l1 + (-x23 * x32 * r1 - x12 * x33 * r2 + x12 * x23 * r3) * h
         l2 = l2 + (-x21 * x33 * r1 + x11 * x33 * r2 - x11 * x23 * r3) * h
         l3 = l3 + (x21 * x32 * r1 - x11 * x32 * r2 - x12 * x21 * r3) * h
+        l1, l2, l3 = stage(l1, l2, l3)
     return l1, l2, l3
 
 
-# XLA's newer CPU fusion emitters re-expand this deep, branch-free DAG per consumer (measured >1000x
-# slower); the classic loop emitter shares subexpressions. Callers that inline p3p into their own jit
-# should pass the same ``compiler_options``.
+def _stage(pred, vals):
+    """Materialize ``vals`` (returned unchanged) so later fusions read them instead of recomputing them.
+
+    XLA's CPU backend has no multi-output loop fusion, so every array a fusion writes recomputes its whole
+    producer cone, and a deep branch-free DAG is re-evaluated once per consumer (3.6x the multiplies in
+    the compiled HLO without these stages). ``optimization_barrier`` is expanded away before fusion on
+    CPU; a conditional's branches are separate computations that fusion cannot cross. The branches
+    agree (up to the sign of zeros), so ``pred`` only has to be a runtime value; they differ in form
+    because identical branches are folded.
+    """
+    plus_zero = lambda v: jax.tree.map(lambda a: a if a.dtype == jnp.bool_ else a + 0, v)  # noqa: E731
+    return jax.lax.cond(pred, lambda v: v, plus_zero, vals)
+
+
+# XLA's newer CPU fusion emitters re-expand a deep, branch-free DAG per consumer (>1000x slower before
+# the _stage boundaries, still 1.3x (float64) to 2.9x (float32) slower with them); the classic loop
+# emitter shares subexpressions. Callers that inline p3p into their own jit should pass the same
+# ``compiler_options``.
 COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
-def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
-    """Traceable core of :func:`p3p` (no checks, no jit) for use inside other jitted kernels."""
-    dt = bearings.dtype
-    eps = jnp.finfo(dt).eps
-    xs = [tuple(bearings[..., i, k] for k in range(3)) for i in range(3)]
-    Xs = [tuple(points_w[..., i, k] for k in range(3)) for i in range(3)]
+def _solve_soa(inp: Array) -> tuple[Array, Array, Array]:
+    """P3P on a structure-of-arrays block: inp (18, N) (9 bearing then 9 point components, row-major)
+    -> R (36, N) (solution-major, then row-major 3x3), t (12, N), valid (4, N)."""
+    eps = jnp.finfo(inp.dtype).eps
+    pred = jnp.any(inp[0] == inp[0])  # any runtime value will do (see _stage)
+
+    def stage(*vals):
+        return _stage(pred, vals)
+
+    xs = [tuple(inp[3 * i + k] for k in range(3)) for i in range(3)]
+    Xs = [tuple(inp[9 + 3 * i + k] for k in range(3)) for i in range(3)]
     xs = [tuple(c / jnp.sqrt(_dot(v, v)) for c in v) for v in xs]
     a01, a02, a12 = (_dot(_sub(Xs[i], Xs[j]), _sub(Xs[i], Xs[j])) for i, j in ((0, 1), (0, 2), (1, 2)))
     # Reorder so that (1, 2) is the longest side (Ding et al. section 4): keeps the pencil well scaled.
@@ -164,7 +190,7 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
         v2 = _pick(swap02, v[0], v[2])
         return v0, v1, v2
 
-    x0, x1, x2, X0, X1, X2 = (*reorder(xs), *reorder(Xs))
+    x0, x1, x2, X0, X1, X2 = stage(*reorder(xs), *reorder(Xs))
     X01, X02 = _sub(X0, X1), _sub(X0, X2)
     a01, a02, a12 = _dot(X01, X01), _dot(X02, X02), _dot(_sub(X1, X2), _sub(X1, X2))
     n = _cross(X01, X02)
@@ -173,6 +199,7 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     nondegenerate = area2 > (1e4 * eps) ** 2 * a01 * a02
     m01, m02, m12 = _dot(x0, x1), _dot(x0, x2), _dot(x1, x2)
     distinct = (m01 < 1 - 1e2 * eps) & (m02 < 1 - 1e2 * eps) & (m12 < 1 - 1e2 * eps)
+    a01, a02, a12, m01, m02, m12, ok_problem = stage(a01, a02, a12, m01, m02, m12, nondegenerate & distinct)
 
     ok12 = a12 > 0
     a = _safe_div(a01, a12, ok12)
@@ -187,7 +214,7 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     k2 = _safe_div((a - 1) * m02sq + 2 * a * b * m12sq + b * b * m12sq + b * m013, k3, ok3)
     k1 = _safe_div(a * a * m12sq + 2 * a * b * m12sq + a * m013 + (b - 1) * m01sq, k3, ok3)
     k0 = _safe_div(a * a * m12sq + a * m01sq, k3, ok3)
-    s, single_real = _cubic_single_root(k2, k1, k0)
+    s, single_real = stage(*_cubic_single_root(k2, k1, k0))
 
     # The degenerate conic C(s) in the variables (d2, d0, d1) (Ding et al. eq. (11)).
     c00 = -a + s * (1 - b)
@@ -211,6 +238,7 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     v = tuple(c * inv_sqrt for c in col)
     p_line = (c00, c01 + v[2], c02 - v[1])
     q_line = (c00, c01 - v[2], c02 + v[1])
+    p_line, q_line = stage(p_line, q_line)
 
     dp, valid_p = _line_depths(p_line, a, b, a01, a12, m01, m02, m12, 1e3 * eps)
     dq, valid_q = _line_depths(q_line, a, b, a01, a12, m01, m02, m12, 1e3 * eps)
@@ -218,12 +246,13 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     valid_q = valid_q & ~(single_real & jnp.any(valid_p, axis=0))[None]
     d = tuple(jnp.concatenate([u, w], axis=0) for u, w in zip(dp, dq))
     valid = jnp.concatenate([valid_p, valid_q], axis=0)
+    d, valid = stage(d, valid)
     e = lambda x: x[None]  # noqa: E731 -- broadcast per-problem values over the four solutions
-    d0, d1, d2 = _refine_depths(d, e(a01), e(a02), e(a12), e(m01), e(m02), e(m12))
+    d0, d1, d2 = _refine_depths(d, e(a01), e(a02), e(a12), e(m01), e(m02), e(m12), stage)
 
     # R = Y X^-1 with X = [X01 X02 n]; rows of X^-1 are (X02 x n, n x X01, X01 x X02) / det X.
     det_x = _dot(X01, _cross(X02, n))
-    inv_det = _safe_div(1.0, det_x, nondegenerate)
+    inv_det = _safe_div(1.0, det_x, ok_problem)
     xinv = [tuple(e(c * inv_det) for c in r) for r in (_cross(X02, n), _cross(n, X01), n)]
     x0e, x1e, x2e = (tuple(e(c) for c in v) for v in (x0, x1, x2))
     v1 = tuple(d0 * p - d1 * q for p, q in zip(x0e, x1e))
@@ -233,18 +262,32 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     R = [[sum(cols[k][i] * xinv[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
     X0e = tuple(e(c) for c in X0)
     t = [d0 * x0e[i] - sum(R[i][j] * X0e[j] for j in range(3)) for i in range(3)]
-    good = valid & e(nondegenerate & distinct) & (d0 > 0) & (d1 > 0) & (d2 > 0)
-    for c in (*(c for r in R for c in r), *t):
-        good = good & jnp.isfinite(c)
-    eye = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
-    R = [jnp.where(good, R[i][j], eye[i][j]) for i in range(3) for j in range(3)]
-    t = [jnp.where(good, c, 0) for c in t]
-    # Materialize the components before the (*, 4, 3, 3) layout is assembled: fusing the solver into
-    # the transposing copy makes XLA's CPU backend evaluate it in a cache-hostile order.
-    R, t, good = jax.lax.optimization_barrier((R, t, good))
-    R = jnp.moveaxis(jnp.stack(R, axis=-1), 0, -2).reshape(*good.shape[1:], 4, 3, 3)
-    t = jnp.moveaxis(jnp.stack(t, axis=-1), 0, -2)
-    return R, t, jnp.moveaxis(good, 0, -1)
+    R, t = stage([c for r in R for c in r], t)
+    good = valid & e(ok_problem) & (d0 > 0) & (d1 > 0) & (d2 > 0) & jnp.isfinite(sum(R) + sum(t))
+    eye = [1.0 if i == j else 0.0 for i in range(3) for j in range(3)]
+    R = jnp.stack([jnp.where(good, c, one) for c, one in zip(R, eye)], axis=1)  # (4, 9, N)
+    t = jnp.stack([jnp.where(good, c, 0) for c in t], axis=1)  # (4, 3, N)
+    return R.reshape(36, -1), t.reshape(12, -1), good
+
+
+def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
+    """Traceable core of :func:`p3p` (no checks, no jit) for use inside other jitted kernels."""
+    batch = bearings.shape[:-2]
+    n = math.prod(batch)
+    # Structure of arrays (components leading, problems last) so every operation is a unit-stride
+    # vector loop over problems; one transposing copy in, one out. Large batches run block by block.
+    inp = jnp.concatenate([bearings.reshape(n, 9), points_w.reshape(n, 9)], axis=1)
+    blk = _BLOCK
+    if n <= blk:
+        R, t, good = _solve_soa(inp.T)
+        return R.T.reshape(*batch, 4, 3, 3), t.T.reshape(*batch, 4, 3), good.T.reshape(*batch, 4)
+    nb = -(-n // blk)
+    inp = jnp.pad(inp, ((0, nb * blk - n), (0, 0)), constant_values=1).reshape(nb, blk, 18).transpose(0, 2, 1)
+    R, t, good = jax.lax.map(_solve_soa, inp)
+    R = R.transpose(0, 2, 1).reshape(nb * blk, 4, 3, 3)[:n]
+    t = t.transpose(0, 2, 1).reshape(nb * blk, 4, 3)[:n]
+    good = good.transpose(0, 2, 1).reshape(nb * blk, 4)[:n]
+    return R.reshape(*batch, 4, 3, 3), t.reshape(*batch, 4, 3), good.reshape(*batch, 4)
 
 
 _p3p = jax.jit(solve, compiler_options=COMPILER_OPTIONS)
