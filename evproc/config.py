@@ -37,6 +37,7 @@ from evproc.cluster.schedule import ScheduleSettings
 from evproc.errors import ConfigError
 from evproc.pipelines.settings import ConstellationSettings, RingSettings, StereoSettings
 from evproc.pipelines.temporal import TemporalSettings
+from evproc.yamlsafe import describe_yaml_error
 
 RUN_FORMAT = "evproc-run/1"
 MANIFEST_FORMAT = "evproc-manifest/1"
@@ -193,7 +194,7 @@ def _read_yaml(path: Path) -> dict:
     except FileNotFoundError as exc:
         raise ConfigError(f"config: {path} does not exist") from exc
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config: {path} is not valid YAML: {exc}") from exc
+        raise ConfigError(f"config: {path} is not valid YAML: {describe_yaml_error(exc)}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config: {path} must hold a mapping at the top level")
     return data
@@ -250,9 +251,14 @@ def load_manifest(path: str | Path) -> list[RunConfig]:
         if root is not None and isinstance(merged.get("output"), str):
             merged["output"] = str(Path(root) / merged["output"])
         try:
-            configs.append(run_config_from_dict(merged, base))
+            config = run_config_from_dict(merged, base)
         except ConfigError as exc:
             raise ConfigError(f"{path}: runs[{i}]: {exc}") from None
+        if root is not None:
+            root_dir = (base / root).resolve()
+            if not config.output.resolve().is_relative_to(root_dir):
+                raise ConfigError(f"{path}: runs[{i}]: output {merged.get('output')!r} escapes output_root {root!r}")
+        configs.append(config)
     outputs = [c.output.resolve() for c in configs]
     if len(set(outputs)) != len(outputs):
         raise ConfigError(f"{path}: two runs write to the same output folder")

@@ -85,8 +85,36 @@ def _replace(tmp: Path, out: Path, overwrite: bool) -> None:
             raise StoreError(f"{out}: already exists (use --overwrite to replace it)")
         if not (out.is_dir() and (out / "zarr.json").is_file()):
             raise StoreError(f"{out}: exists and is not a zarr store; refusing to delete it")
-        shutil.rmtree(out)
+        # Move the old store aside first: a kill between these steps leaves either the old store
+        # or the new one at ``out``, never a complete-looking zarr.json over half-deleted chunks.
+        trash = out.parent / f".{out.name}.trash-{os.getpid()}"
+        os.replace(out, trash)
+        os.replace(tmp, out)
+        shutil.rmtree(trash, ignore_errors=True)
+        return
     os.replace(tmp, out)
+
+
+def _remove_stale_partials(out: Path) -> int:
+    """Delete ``.NAME.partial-PID`` / ``.NAME.trash-PID`` siblings left by killed ingests; returns the count."""
+    removed = 0
+    for p in out.parent.glob(f".{out.name}.*-*"):
+        kind, _, pid = p.name[len(out.name) + 2:].rpartition("-")
+        if kind not in ("partial", "trash") or not pid.isdigit() or _alive(int(pid)):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed += 1
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrupt: OnCorrupt = "error",
@@ -106,6 +134,8 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
     settings = ReaderSettings(on_corrupt=on_corrupt)
     readers: list[EventReader] = []
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    if out.parent.is_dir():
+        _remove_stale_partials(out)
     try:
         readers.extend(open_reader(Path(s), settings) for s in sources)
         width, height = _geometry(readers, geometry)

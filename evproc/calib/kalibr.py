@@ -9,6 +9,7 @@ import yaml
 
 from evproc.errors import CalibrationError
 from evproc.kernels.camera import Camera
+from evproc.yamlsafe import describe_yaml_error
 
 _DISTORTIONS = {"radtan": ("pinhole-radtan", 4), "equidistant": ("pinhole-equi", 4), "none": ("pinhole-radtan", 0)}
 
@@ -71,8 +72,10 @@ def read_yaml(path: Path) -> dict:
     """yaml.safe_load of a file, with a CalibrationError on failure."""
     try:
         doc = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise CalibrationError(f"{path}: cannot read YAML ({exc.__class__.__name__}: {exc})") from None
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except yaml.YAMLError as exc:
+        raise CalibrationError(f"{path}: invalid YAML ({describe_yaml_error(exc)})") from None
     if not isinstance(doc, dict):
         raise CalibrationError(f"{path}: not a YAML mapping")
     return doc

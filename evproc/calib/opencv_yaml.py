@@ -10,6 +10,7 @@ import yaml
 
 from evproc.errors import CalibrationError
 from evproc.kernels.camera import Camera
+from evproc.yamlsafe import describe_yaml_error
 
 
 def _safe_loader() -> type:
@@ -39,7 +40,7 @@ def parse(path: Path) -> dict:
     try:
         doc = yaml.load(text, Loader=_safe_loader())  # noqa: S506 -- SafeLoader subclass
     except yaml.YAMLError as exc:
-        raise CalibrationError(f"{path}: invalid OpenCV YAML ({exc})") from None
+        raise CalibrationError(f"{path}: invalid OpenCV YAML ({describe_yaml_error(exc)})") from None
     if not isinstance(doc, dict):
         raise CalibrationError(f"{path}: not a YAML mapping")
     return doc

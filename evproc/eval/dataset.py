@@ -26,6 +26,7 @@ import yaml
 from evproc.errors import ConfigError
 from evproc.eval import stats as st
 from evproc.evaluate import EvalResult, EvalSettings, evaluate
+from evproc.yamlsafe import describe_yaml_error
 
 MANIFEST_FORMAT = "evproc-dataset/1"
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
@@ -58,7 +59,7 @@ def read_manifest(path: str | Path) -> tuple[str, list[dict]]:
     try:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not YAML ({str(exc).splitlines()[0]})") from None
+        raise ConfigError(f"{path}: not YAML ({describe_yaml_error(exc)})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("flights"), list) or not doc["flights"]:
         raise ConfigError(f"{path}: needs a non-empty 'flights' list")
     if doc.get("format", MANIFEST_FORMAT) != MANIFEST_FORMAT:

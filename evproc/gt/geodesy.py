@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from evproc.errors import GroundTruthError
 from evproc.gt.trajectory import GeodeticTrack, Trajectory
+from evproc.yamlsafe import describe_yaml_error
 
 CAMERA_POSE_FORMAT = "evproc-camera-pose/1"
 
@@ -65,7 +66,7 @@ def load_camera_pose(path: str | Path, *, camera: str | None = None) -> CameraPo
     try:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise GroundTruthError(f"{path}: not YAML ({str(exc).splitlines()[0]})") from None
+        raise GroundTruthError(f"{path}: not YAML ({describe_yaml_error(exc)})") from None
     if not isinstance(doc, dict) or doc.get("format") != CAMERA_POSE_FORMAT:
         raise GroundTruthError(f"{path}: 'format' must be {CAMERA_POSE_FORMAT!r}")
     origin = doc.get("origin")

@@ -44,6 +44,10 @@ def _is_text(line: bytes) -> bool:
     return not line.translate(None, _TEXT_BYTES)
 
 
+MAX_SENSOR_PX = 1 << 16
+"""Largest sensor width or height a header may state, px (event coordinates are uint16)."""
+
+
 def _geometry(entries: dict[str, str]) -> tuple[int | None, int | None]:
     width = height = None
     fmt = entries.get("format", "")
@@ -92,6 +96,10 @@ def parse_header(head: bytes) -> RawHeader:
         if key:
             entries[key] = value.strip()
     width, height = _geometry(entries)
+    for name, value in (("width", width), ("height", height)):
+        # Coordinates are uint16 everywhere (EVT 2/3 carry 11-14 bits): anything larger is a lie.
+        if value is not None and not 0 < value <= MAX_SENSOR_PX:
+            raise DecodeError(f"header states sensor {name} {value}, outside 1..{MAX_SENSOR_PX} px")
     return RawHeader(entries, pos, width, height, _encoding(entries))
 
 

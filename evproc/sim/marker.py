@@ -15,6 +15,7 @@ import numpy as np
 import yaml
 
 from evproc.errors import ConfigError
+from evproc.yamlsafe import describe_yaml_error
 
 MARKER_FORMAT = "evproc-marker/1"
 MarkerType = Literal["leds", "ring"]
@@ -250,7 +251,7 @@ def load_marker(path: str | Path) -> Marker:
     except FileNotFoundError:
         raise ConfigError(f"marker file not found: {path}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+        raise ConfigError(f"{path}: not valid YAML ({describe_yaml_error(exc)})") from None
     return marker_from_dict(data, where=str(path))
 
 
