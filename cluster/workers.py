@@ -7,6 +7,9 @@ Why each setting (see docs/cluster.md):
   OpenBLAS, MKL, OpenMP and numba would otherwise each start one thread per core in every
   worker and oversubscribe the machine. The variables must be set before numpy/jax are
   imported in the worker, which ``distributed.nanny.pre-spawn-environ`` guarantees.
+- JAX persistent compilation cache (``JAX_COMPILATION_CACHE_DIR`` under ``$EVPROC_JAX_CACHE`` or
+  ``~/.cache/evproc/jax``, every program cached whatever its compile time): each fresh worker
+  process would otherwise spend tens of seconds recompiling the same kernels on every run.
 - GPU: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` stops each worker grabbing 75 % of the device,
   and ``XLA_PYTHON_CLIENT_MEM_FRACTION`` bounds what it may take when several share one GPU.
 """
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import dask
 
@@ -45,6 +49,7 @@ def worker_environment(settings: WorkerSettings | None = None) -> dict[str, str]
         "MKL_NUM_THREADS": n,
         "NUMBA_NUM_THREADS": n,
         "XLA_FLAGS": _xla_flags(s.threads),
+        **jax_cache_environment(),
     }
     if s.gpu:
         env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
@@ -55,6 +60,32 @@ def worker_environment(settings: WorkerSettings | None = None) -> dict[str, str]
     else:
         env.setdefault("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))
     return env
+
+
+def jax_cache_dir() -> Path:
+    """Folder of JAX's persistent compilation cache: ``$EVPROC_JAX_CACHE`` or ``~/.cache/evproc/jax``."""
+    return Path(os.environ.get("EVPROC_JAX_CACHE") or Path.home() / ".cache" / "evproc" / "jax")
+
+
+def jax_cache_environment() -> dict[str, str]:
+    """JAX config variables that turn the persistent compilation cache on for every program."""
+    return {
+        "JAX_COMPILATION_CACHE_DIR": str(jax_cache_dir()),
+        # Cache even programs that compile fast or are small: the pipelines compile dozens of them.
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
+
+
+def enable_jax_cache() -> Path:
+    """Turn the persistent compilation cache on in this process (runs without dask workers)."""
+    import jax
+
+    cache = jax_cache_dir()
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return cache
 
 
 def _xla_flags(threads: int) -> str:

@@ -67,7 +67,12 @@ def _pixel_frequency(chunk, slot, settings, max_pixels):
     s = settings
     keep = chunk.valid & (slot < P)
     key = jnp.where(keep, slot * 2 + (chunk.p != 0).astype(jnp.int32), 2 * P)
-    ks, ts = jax.lax.sort((key, chunk.t_rel.astype(jnp.int32)), num_keys=2)
+    # One int64 key (pixel-polarity high, time low) sorts ~6x faster on CPU than two int32 keys.
+    t32 = chunk.t_rel.astype(jnp.int32)
+    bias = jnp.int64(1 << 31)  # t_rel may be negative (halo events): shift it into [0, 2**32)
+    packed = jax.lax.sort((key.astype(jnp.int64) << 32) | (t32.astype(jnp.int64) + bias))
+    ks = (packed >> 32).astype(jnp.int32)
+    ts = ((packed & 0xFFFFFFFF) - bias).astype(jnp.int32)
     n = ks.shape[0]
     idx = jnp.arange(n, dtype=jnp.int32)
     first = jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
@@ -82,7 +87,11 @@ def _pixel_frequency(chunk, slot, settings, max_pixels):
     ok = has_prev & (period >= min_period_us) & (period <= 1e6 / s.min_freq_hz)
     pix = jnp.where(ok, ks // 2, P)
     # Segmented median: sort samples by (pixel, period); pixel p's samples start at off[p].
-    ps, per = jax.lax.sort((pix, jnp.where(ok, period, jnp.inf)), num_keys=2)
+    # Periods are whole microseconds below 2**31: pack (pixel, period) into one int64 key as above.
+    per_us = jnp.where(ok, ts - ts[jnp.maximum(prev, 0)], jnp.iinfo(jnp.int32).max)
+    packed = jax.lax.sort((pix.astype(jnp.int64) << 32) | per_us.astype(jnp.int64))
+    ps = (packed >> 32).astype(jnp.int32)
+    per = jnp.where(ps < P, (packed & 0xFFFFFFFF).astype(jnp.float64), jnp.inf)
     cnt = jax.ops.segment_sum(jnp.ones_like(ps), ps, num_segments=P + 1)[:P]
     off = jnp.cumsum(cnt) - cnt
     lo = per[jnp.clip(off + (cnt - 1) // 2, 0, n - 1)]

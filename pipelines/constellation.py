@@ -13,18 +13,23 @@ Per output window (see :mod:`evproc.pipelines.windows`):
 4. centroids -> bearings (camera model) -> P3P with 3 LEDs, PnP with 4+ (see
    :mod:`evproc.pipelines.pose`) -> pose of the body in the camera frame, distance, residual.
 An occluded LED simply leaves fewer blobs; the pose is solved from those left (>= 3).
+
+Stages 1-3 of all windows of a chunk that share an event bucket run as one jitted, vmapped
+program over a (windows, events) layout; Python only touches the small per-blob results.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from evproc.errors import PipelineError
 from evproc.events import Events
-from evproc.kernels._static import pad_events
+from evproc.kernels._static import EventChunk, bucket_size, pad_events
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
 from evproc.kernels.counting import CountSettings, count_windows, event_slots
@@ -57,6 +62,8 @@ def validate(settings: ConstellationSettings, model: ConstellationModel) -> None
     steps_us(s.output_hz, "constellation")
     if s.window_us <= 0:
         raise PipelineError(f"constellation.window_us must be > 0 us, got {s.window_us!r}")
+    if not isinstance(s.batch_windows, int) or s.batch_windows < 1:
+        raise PipelineError(f"constellation.batch_windows must be an integer >= 1, got {s.batch_windows!r}")
     if len(model.led_ids) < 3:
         raise PipelineError(f"constellation: the marker has {len(model.led_ids)} LEDs; a pose needs >= 3")
     f = np.sort(model.led_freqs_hz)
@@ -75,45 +82,103 @@ def window_us_step(settings: ConstellationSettings) -> tuple[int, int]:
     return settings.window_us, steps_us(settings.output_hz, "constellation")
 
 
+@dataclass(frozen=True)
+class _Stages:
+    """Static kernel settings of the detection stages (one compiled program per value and layout)."""
+
+    count: CountSettings
+    interval: IntervalSettings
+    label: LabelSettings
+    spectrum: SpectrumSettings
+    band_tolerance: float
+
+
+def _stages(settings: ConstellationSettings, model: ConstellationModel) -> _Stages:
+    s, cam = settings, model.camera
+    f_lo, f_hi = float(model.led_freqs_hz.min()), float(model.led_freqs_hz.max())
+    n_bins = 1 << int(np.ceil(np.log2(max(s.window_us // s.spectrum_bin_us, 2))))
+    return _Stages(
+        count=CountSettings(cam.width, cam.height, window_us=s.window_us, step_us=s.window_us, n_windows=1,
+                            max_pixels=s.max_pixels),
+        interval=IntervalSettings(min_freq_hz=f_lo * (1 - s.band_tolerance), max_freq_hz=f_hi * (1 + s.band_tolerance),
+                                  tolerance=s.freq_tolerance, min_periods=s.min_periods),
+        label=LabelSettings(connectivity=8, max_components=s.max_blobs),
+        spectrum=SpectrumSettings(bin_us=s.spectrum_bin_us, n_bins=n_bins, max_blobs=s.max_blobs,
+                                  min_freq_hz=f_lo * 0.5, max_freq_hz=f_hi * 1.5),
+        band_tolerance=s.band_tolerance,
+    )
+
+
+@partial(jax.jit, static_argnames=("st",))
+def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str, jax.Array]:
+    """Detection stages 1-3 on (W, N) padded windows in one program; (W, M) per-blob results."""
+    w, h, P, M = st.count.width, st.count.height, st.count.max_pixels, st.label.max_components
+    counts = jax.vmap(lambda c: count_windows(c, st.count))(chunks)
+    ids = counts.pixel_ids
+    slot = jax.vmap(lambda c, i: event_slots(c, i, w, h))(chunks, ids)
+    pix_f, _ = jax.vmap(lambda c, sl: pixel_frequency(c, sl, st.interval, max_pixels=P))(chunks, slot)
+    near = jnp.abs(pix_f[..., None] - led_f) <= st.band_tolerance * led_f
+    keep = counts.valid & jnp.any(near, axis=-1)
+    # Labelling and statistics take the window axis natively (one graph, flat scatters).
+    lab = label_pixels(ids, keep, w, h, st.label)
+    stats = component_stats(ids, lab.labels, counts.both[:, 0], w, h, M, jnp.float64)
+    seg = jnp.where(slot < P, jnp.take_along_axis(lab.labels, jnp.minimum(slot, P - 1), axis=1), 0)
+    best, coherence, snr = jax.vmap(lambda c, g: tone_bank(c, g, led_f, M))(chunks, seg)
+    spec = jax.vmap(lambda c, g: blob_frequency(c, g, st.spectrum))(chunks, seg)
+    pick = best[..., None]
+    return {
+        "n": jnp.minimum(lab.n_components, M), "overflow": lab.overflow | counts.overflow.reshape(-1),
+        "xy": stats.weighted_centroid_xy, "area_px": stats.area_px, "n_events": spec.n_events,
+        "freq_hz": spec.freq_hz, "best": best, "coherence": jnp.take_along_axis(coherence, pick, axis=-1)[..., 0],
+        "snr": jnp.take_along_axis(snr, pick, axis=-1)[..., 0],
+    }
+
+
+def detect_blobs_batch(windows: list[tuple[Events, int]], settings: ConstellationSettings,
+                       model: ConstellationModel) -> list[dict]:
+    """Blobs of each ``(events, t0_us)`` window with their LED identity (see :func:`detect_blobs`).
+
+    Each window is padded to the bucket of its own event count, so its result is the same in any
+    batch; windows sharing a bucket run together, ``settings.batch_windows`` at a time, each batch
+    padded with empty windows to that many rows (one compiled layout per bucket; a lone window
+    runs as one row).
+    """
+    s = settings
+    st = _stages(s, model)
+    led_f = jnp.asarray(model.led_freqs_hz)
+    sizes = [bucket_size(len(ev), min_size=s.min_bucket_events) for ev, _ in windows]
+    out: list[dict | None] = [None] * len(windows)
+    rows = s.batch_windows if len(windows) > 1 else 1
+    for size in sorted(set(sizes)):
+        members = [k for k, n in enumerate(sizes) if n == size]
+        for first in range(0, len(members), rows):
+            batch = members[first:first + rows]
+            padded = [pad_events(ev.t - t0, ev.x, ev.y, ev.p, size=size) for ev, t0 in (windows[k] for k in batch)]
+            padded += [pad_events(*(np.zeros(0, np.int32),) * 4, size=size)] * (rows - len(batch))
+            chunks = jax.tree.map(lambda *a: np.stack(a), *padded)
+            res = jax.device_get(_detect_batch(chunks, led_f, st))
+            for row, k in enumerate(batch):
+                out[k] = _window_blobs({name: a[row] for name, a in res.items()}, s, model)
+    return out
+
+
+def _window_blobs(res: dict[str, np.ndarray], s: ConstellationSettings, model: ConstellationModel) -> dict:
+    n = int(res["n"])
+    best = res["best"][:n]
+    freq = res["freq_hz"][:n]
+    led_f = model.led_freqs_hz[best]
+    n_ev = res["n_events"][:n]
+    ok = (np.abs(freq - led_f) <= s.freq_tolerance * led_f) & (res["coherence"][:n] >= s.min_coherence) \
+        & (n_ev >= s.min_blob_events)
+    return {
+        "xy": res["xy"][:n], "area_px": res["area_px"][:n], "n_events": n_ev, "freq_hz": freq,
+        "snr": res["snr"][:n], "led_id": np.where(ok, model.led_ids[best], -1), "overflow": bool(res["overflow"]),
+    }
+
+
 def detect_blobs(ev: Events, t0_us: int, settings: ConstellationSettings, model: ConstellationModel) -> dict:
     """Blobs of one window with their LED identity: dict of (B,) arrays (only real blobs)."""
-    s, cam = settings, model.camera
-    w, h = cam.width, cam.height
-    chunk = pad_events(ev.t - t0_us, ev.x, ev.y, ev.p, min_size=s.min_bucket_events)
-    counts = count_windows(chunk, CountSettings(w, h, window_us=s.window_us, step_us=s.window_us,
-                                                n_windows=1, max_pixels=s.max_pixels))
-    ids = counts.pixel_ids
-    slot = event_slots(chunk, ids, w, h)
-    f_lo, f_hi = float(model.led_freqs_hz.min()), float(model.led_freqs_hz.max())
-    interval = IntervalSettings(min_freq_hz=f_lo * (1 - s.band_tolerance),
-                                max_freq_hz=f_hi * (1 + s.band_tolerance),
-                                tolerance=s.freq_tolerance, min_periods=s.min_periods)
-    pix_f, _ = pixel_frequency(chunk, slot, interval, max_pixels=s.max_pixels)
-    led_f = jnp.asarray(model.led_freqs_hz)
-    near = jnp.abs(pix_f[:, None] - led_f[None, :]) <= s.band_tolerance * led_f[None, :]
-    keep = counts.valid & jnp.any(near, axis=1)
-    lab = label_pixels(ids, keep, w, h, LabelSettings(connectivity=8, max_components=s.max_blobs))
-    stats = component_stats(ids, lab.labels, counts.both[0], w, h, s.max_blobs, jnp.float64)
-    seg = jnp.where(slot < s.max_pixels, lab.labels[jnp.minimum(slot, s.max_pixels - 1)], 0)
-    best, coherence, snr = tone_bank(chunk, seg, led_f, s.max_blobs)
-    n_bins = 1 << int(np.ceil(np.log2(max(s.window_us // s.spectrum_bin_us, 2))))
-    spec = blob_frequency(chunk, seg, SpectrumSettings(bin_us=s.spectrum_bin_us, n_bins=n_bins,
-                                                       max_blobs=s.max_blobs, min_freq_hz=f_lo * 0.5,
-                                                       max_freq_hz=f_hi * 1.5))
-    n = int(min(int(lab.n_components), s.max_blobs))
-    best = np.asarray(best)[:n]
-    rows = np.arange(n)
-    freq = np.asarray(spec.freq_hz)[:n]
-    coh = np.asarray(coherence)[rows, best]
-    led = model.led_ids[best]
-    matches = (np.abs(freq - model.led_freqs_hz[best]) <= s.freq_tolerance * model.led_freqs_hz[best])
-    n_ev = np.asarray(spec.n_events)[:n]
-    ok = matches & (coh >= s.min_coherence) & (n_ev >= s.min_blob_events)
-    return {
-        "xy": np.asarray(stats.weighted_centroid_xy)[:n], "area_px": np.asarray(stats.area_px)[:n],
-        "n_events": n_ev, "freq_hz": freq, "snr": np.asarray(snr)[rows, best],
-        "led_id": np.where(ok, led, -1), "overflow": bool(lab.overflow) or bool(counts.overflow),
-    }
+    return detect_blobs_batch([(ev, t0_us)], settings, model)[0]
 
 
 def assign_leds(blobs: dict, merge_radius_px: float) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -146,14 +211,17 @@ def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: Const
                   model: ConstellationModel) -> dict[str, np.ndarray]:
     """Poses and blobs of the windows ``t0_us + k * step_us``, k < n_windows (a chunk table)."""
     window_us, step_us = window_us_step(settings)
+    windows = [(ev, t0) for _, t0, ev in iter_window_events(events, t0_us=t0_us, n_windows=n_windows,
+                                                           window_us=window_us, step_us=step_us)]
+    busy = [k for k, (ev, _) in enumerate(windows) if len(ev)]
+    detected = dict(zip(busy, detect_blobs_batch([windows[k] for k in busy], settings, model)))
     pose_rows, blob_rows = [], []
-    for _, t0, ev in iter_window_events(events, t0_us=t0_us, n_windows=n_windows, window_us=window_us,
-                                        step_us=step_us):
+    for k, (ev, t0) in enumerate(windows):
         row = empty_pose_row(t0, window_us)
         pose_rows.append(row)
-        if len(ev) == 0:
+        if k not in detected:
             continue
-        blobs = detect_blobs(ev, t0, settings, model)
+        blobs = detected[k]
         led, centroids, ambiguous = assign_leds(blobs, settings.merge_radius_px)
         for i in range(led.size):
             blob_rows.append(dict(t_us=row["t_us"], window=t0 // step_us, cam=0, x_px=blobs["xy"][i, 0],

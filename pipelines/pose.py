@@ -13,12 +13,16 @@ flagged ambiguous (the thesis's P3P ambiguity).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from itertools import combinations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from evproc.kernels.camera import Camera, project, unproject
 from evproc.kernels.p3p import p3p
+from evproc.kernels.pnp import PnpSettings, _refine_one
 from evproc.pipelines.settings import PoseSettings
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS
 
@@ -93,49 +97,22 @@ def _scores(camera: Camera, R, t, pixels, points, normals, min_facing_cos: float
     return np.where(np.isfinite(rms), rms, np.inf), plausible, cos.mean(axis=1)
 
 
-def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrix of a rotation vector (3,)."""
-    th = float(np.linalg.norm(w))
-    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th < 1e-12:
-        return np.eye(3) + k
-    return np.eye(3) + np.sin(th) / th * k + (1 - np.cos(th)) / th**2 * (k @ k)
-
-
-def _bearing_residuals(R, t, bearings, points) -> np.ndarray:
-    """(2n,) angular residuals: predicted unit rays minus observed, in each observed ray's tangent plane."""
-    p = points @ R.T + t
-    u = p / np.linalg.norm(p, axis=1, keepdims=True)
-    e1 = np.cross(bearings, np.where(np.abs(bearings[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(bearings, e1)
-    return np.concatenate([np.sum(u * e1, axis=1), np.sum(u * e2, axis=1)])
+@partial(jax.jit, static_argnames=("settings",))
+def _refine(R, t, bearings, points, settings: PnpSettings):
+    mask = jnp.ones(points.shape[0], points.dtype)
+    return _refine_one(R, t, points, bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True), mask,
+                       settings)[:2]
 
 
 def refine_pose(R, t, bearings, points, iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on the bearing-sphere residuals (fisheye-safe), n >= 4 points.
+    """Levenberg-Marquardt on the bearing-sphere tangent residuals (fisheye-safe), n >= 4 points.
 
-    Parameters: a left rotation increment (R <- exp(w) R) and t; a forward-difference Jacobian
-    (6 columns, a handful of points) keeps it short; the step is accepted only if it lowers the cost.
+    The kernel's PnP refinement (``evproc.kernels.pnp``) with a plain least-squares loss: the
+    hypothesis it starts from was already chosen by the visibility test, so no robust loss is needed.
     """
-    lam = 1e-6
-    r = _bearing_residuals(R, t, bearings, points)
-    for _ in range(iterations):
-        eps = 1e-7
-        jac = np.empty((r.size, 6))
-        for j in range(6):
-            d = np.zeros(6)
-            d[j] = eps
-            jac[:, j] = (_bearing_residuals(_rotvec_matrix(d[:3]) @ R, t + d[3:], bearings, points) - r) / eps
-        a = jac.T @ jac
-        step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), jac.T @ r)
-        R_new, t_new = _rotvec_matrix(step[:3]) @ R, t + step[3:]
-        r_new = _bearing_residuals(R_new, t_new, bearings, points)
-        if r_new @ r_new < r @ r:
-            R, t, r, lam = R_new, t_new, r_new, lam * 0.3
-        else:
-            lam *= 10.0
-    return R, t
+    R, t = _refine(jnp.asarray(R, jnp.float64), jnp.asarray(t, jnp.float64), jnp.asarray(bearings, jnp.float64),
+                   jnp.asarray(points, jnp.float64), PnpSettings(n_iterations=iterations, loss="l2"))
+    return np.asarray(R), np.asarray(t)
 
 
 def solve_constellation(camera: Camera, pixels: np.ndarray, points_body: np.ndarray, normals_body: np.ndarray,

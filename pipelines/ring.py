@@ -82,6 +82,8 @@ def validate(settings: RingSettings, model: RingModel) -> None:
         raise PipelineError(f"ring.prior_normal_cam must be a non-zero 3-vector, got {s.prior_normal_cam!r}")
     if s.method not in ("conic", "papers"):
         raise PipelineError(f"ring.method must be 'conic' or 'papers', got {s.method!r}")
+    if not isinstance(s.midline_angles, int) or not (s.midline_angles == 0 or s.midline_angles >= 8):
+        raise PipelineError(f"ring.midline_angles must be 0 or an integer >= 8, got {s.midline_angles!r}")
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,12 @@ when the ring's far edge rises), both zero for a level ring and a level camera (
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
+from evproc.kernels._static import bucket_size
 from evproc.kernels.camera import unproject
+from evproc.kernels.ring_conic import circle_pose_from_conic, conic_from_matrix, conic_matrix, fit_ellipse
 from evproc.kernels.ring_papers import KeyPoints, papers_ring_pose
 from evproc.pipelines.settings import RingSettings
 
@@ -28,52 +31,57 @@ from evproc.pipelines.settings import RingSettings
 def ellipse_conic(points: np.ndarray) -> np.ndarray | None:
     """3x3 symmetric conic of the ellipse fitted to (n, 2) points (n >= 5), unit Frobenius norm.
 
-    Fitzgibbon, Pilu & Fisher's direct least squares (ellipse-specific, 4ac - b^2 = 1) in the
-    numerically stable form of Halir & Flusser (1998), in float64 on centred, scaled points.
+    Fitzgibbon's direct least squares by ``evproc.kernels.ring_conic.fit_ellipse``; the points are
+    padded to a bucketed length (masked) so ring images of any size share a few compiled programs.
     None when no ellipse fits (degenerate points).
     """
-    if points.shape[0] < 5:
+    n = points.shape[0]
+    if n < 5:
         return None
-    mean = points.mean(axis=0)
-    scale = float(np.max(np.abs(points - mean))) or 1.0
-    x, y = ((points - mean) / scale).T
-    d1 = np.column_stack([x * x, x * y, y * y])
-    d2 = np.column_stack([x, y, np.ones_like(x)])
-    s1, s2, s3 = d1.T @ d1, d1.T @ d2, d2.T @ d2
-    try:
-        t = -np.linalg.solve(s3, s2.T)
-    except np.linalg.LinAlgError:
+    size = bucket_size(n, min_size=64)
+    padded = np.zeros((size, 2))
+    padded[:n] = points
+    conic, ok = fit_ellipse(jnp.asarray(padded), jnp.arange(size) < n)
+    if not bool(ok):
         return None
-    m = s1 + s2 @ t
-    m = np.array([m[2] / 2, -m[1], m[0] / 2])
-    w, v = np.linalg.eig(m)
-    v = np.real(v)
-    cond = 4 * v[0] * v[2] - v[1] ** 2
-    pick = np.flatnonzero(cond > 0)
-    if pick.size == 0:
-        return None
-    a1 = v[:, pick[0]]
-    a, b, c = a1
-    d, e, f = t @ a1
-    q = np.array([[a, b / 2, d / 2], [b / 2, c, e / 2], [d / 2, e / 2, f]])
-    # Undo the normalisation p_n = (p - mean) / scale.
-    k = 1.0 / scale
-    h = np.array([[k, 0, -k * mean[0]], [0, k, -k * mean[1]], [0, 0, 1.0]])
-    q = h.T @ q @ h
+    q = np.asarray(conic_matrix(conic))
     return q / np.linalg.norm(q)
+
+
+def band_midline(points: np.ndarray, n_angles: int) -> np.ndarray:
+    """(K, 2) mid-line of a thick elliptical band of (n, 2) points, K <= n_angles.
+
+    A band of constant pixel width is relatively thicker across the minor axis, so a fit to all
+    its pixels comes out too round (range biased by several %). Map the points by a first fit to
+    the unit circle, take the inner and outer radius in each of ``n_angles`` angular sectors, and
+    map the sectors' mid radii back: the points of the band's centre line. Empty sectors are
+    skipped; without a first fit the points are returned unchanged.
+    """
+    q = ellipse_conic(points)
+    if q is None:
+        return points
+    a = q[:2, :2]
+    centre = np.linalg.solve(a, -q[:2, 2])
+    w, v = np.linalg.eigh(a / (centre @ a @ centre - q[2, 2]))
+    if not np.all(w > 0):
+        return points
+    to_unit = v * np.sqrt(w)  # (d @ to_unit) lies on the unit circle for d on the fitted ellipse
+    u = (points - centre) @ to_unit
+    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + np.pi) / (2 * np.pi) * n_angles).astype(np.int64) % n_angles
+    r = np.hypot(u[:, 0], u[:, 1])
+    lo, hi = np.full(n_angles, np.inf), np.full(n_angles, -np.inf)
+    np.minimum.at(lo, sector, r)
+    np.maximum.at(hi, sector, r)
+    seen = np.isfinite(lo)
+    angle = (np.flatnonzero(seen) + 0.5) * (2 * np.pi / n_angles) - np.pi
+    mid = 0.5 * (lo[seen] + hi[seen])
+    return np.stack([np.cos(angle) * mid, np.sin(angle) * mid], axis=1) @ np.linalg.inv(to_unit) + centre
 
 
 def circle_normals(q: np.ndarray) -> np.ndarray:
     """The two unit normals (2, 3) of planes cutting the cone x^T q x = 0 in a circle (sign arbitrary)."""
-    w, v = np.linalg.eigh(q)
-    if np.sum(w > 0) == 1:
-        w, v = -w[::-1], v[:, ::-1]
-    order = np.argsort(w)[::-1]
-    l1, l2, l3 = w[order]
-    u1, u3 = v[:, order[0]], v[:, order[2]]
-    g = np.sqrt(max(l1 - l2, 0.0) / (l1 - l3))
-    h = np.sqrt(max(l2 - l3, 0.0) / (l1 - l3))
-    return np.stack([g * u1 + h * u3, g * u1 - h * u3])
+    _, normals, _ = circle_pose_from_conic(conic_from_matrix(jnp.asarray(q, jnp.float64)), jnp.float64(1.0))
+    return np.asarray(normals)
 
 
 def circle_in_plane(bearings: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -110,7 +118,8 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     b = np.asarray(bearings)[np.asarray(ok)]
     if b.shape[0] < 5 or np.any(b[:, 2] <= 1e-6):
         return None
-    q = ellipse_conic(b[:, :2] / b[:, 2:])
+    xy = b[:, :2] / b[:, 2:]
+    q = ellipse_conic(band_midline(xy, settings.midline_angles) if settings.midline_angles else xy)
     if q is None:
         return None
     normals = circle_normals(q)

@@ -51,6 +51,9 @@ class RingSettings:
     """Dilation side, px (0 skips); closes the gaps between the ring's LEDs."""
     min_area_px: int = 20
     """Smallest ring component kept, px."""
+    midline_angles: int = 64
+    """Conic method: fit the ellipse to the ring band's mid-line sampled in this many angular sectors
+    (0: to all ring pixels, which biases the range on thick ring images), sectors."""
     method: Literal["conic", "papers"] = "conic"
     """Position from the exact conic (ellipse -> circle pose) or the papers' eq. (1)-(8)."""
     max_pixels: int = 65_536
@@ -90,6 +93,8 @@ class ConstellationSettings:
     """Smallest padded window length, events (small windows share one compiled program)."""
     max_blobs: int = 32
     """Blobs per window (capacity), blobs."""
+    batch_windows: int = 4
+    """Windows of one event bucket detected in one batched call (more pays on GPUs), windows."""
     spectrum_bin_us: int = 10
     """Bin width of the blob spectrum, us (Nyquist 50 kHz)."""
     pose: PoseSettings = field(default_factory=PoseSettings)
