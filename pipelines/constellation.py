@@ -36,7 +36,7 @@ from evproc.kernels.counting import CountSettings, count_windows, event_slots
 from evproc.kernels.frequency import IntervalSettings, SpectrumSettings, blob_frequency, pixel_frequency, tone_bank
 from evproc.pipelines.pose import solve_constellation
 from evproc.pipelines.settings import ConstellationSettings
-from evproc.pipelines.temporal import FLAG_AMBIGUOUS
+from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_OVERFLOW
 from evproc.pipelines.windows import build_table, empty_pose_row, iter_window_events, steps_us
 
 
@@ -238,6 +238,8 @@ def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: Const
                 row["leds_used"] = ",".join(str(i) for i in found.tolist())
                 if ambiguous:
                     row["flags"] = int(row["flags"]) | int(FLAG_AMBIGUOUS)
+        if blobs["overflow"]:
+            row["flags"] = int(row["flags"]) | int(FLAG_OVERFLOW)
     return build_table(pose_rows, blob_rows)
 
 

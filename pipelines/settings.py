@@ -87,8 +87,9 @@ class ConstellationSettings:
     """Blobs of one LED closer than this to its strongest blob are merged (split LED images), px."""
     min_blob_events: int = 8
     """Events a blob needs in the window, events."""
-    max_pixels: int = 16_384
-    """Active pixels per window (capacity), px."""
+    max_pixels: int = 262_144
+    """Active pixels per window (capacity), px; 2**18 keeps EVK4-rate (~19 M ev/s) windows under
+    capacity, where 2**14 overflowed and lost every detection (bench/scale.py)."""
     min_bucket_events: int = 16_384
     """Smallest padded window length, events (small windows share one compiled program)."""
     max_blobs: int = 32

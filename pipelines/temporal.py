@@ -20,6 +20,8 @@ FLAG_SMOOTHED = np.uint32(2)
 """Bit 1: position replaced by the alpha filter or the Kalman smoother."""
 FLAG_AMBIGUOUS = np.uint32(4)
 """Bit 2: the pose solver had several near-equal solutions."""
+FLAG_OVERFLOW = np.uint32(8)
+"""Bit 3: the window exceeded a detection capacity (active pixels or blobs); some were not analysed."""
 
 
 @dataclass(frozen=True)
