@@ -13,6 +13,7 @@ and worker count.
 from __future__ import annotations
 
 import importlib.util
+import io
 import json
 import os
 import sys
@@ -116,12 +117,9 @@ def write_table(path: Path, table: Table) -> None:
     """Write a table atomically (tmp in the same folder + os.replace)."""
     if not isinstance(table, dict):
         raise ClusterError(f"schedule: chunk function returned {type(table).__name__}, expected dict of arrays")
-    tmp = path.with_name(f".tmp-{path.name}-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **{k: np.asarray(v) for k, v in table.items()})
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in table.items()})
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def read_table(path: Path) -> Table:

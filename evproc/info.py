@@ -121,7 +121,7 @@ def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
             peak = max(peak, int(counts[:-1].max(initial=0)))
             carry_bin, carry_count = int(bins[-1]), int(counts[-1])
         peak = max(peak, carry_count)
-        skipped = reader.stats.skipped_words + reader.stats.skipped_events
+        skipped = reader.stats.skipped
         duration_s, mean, peak_rate = _rates(n, t_first, t_last, peak)
         return InfoResult(str(path), reader.format_name, n, t_first, t_last, duration_s, mean, peak_rate,
                           reader.width, reader.height, n_trig, skipped, dict(reader.header))

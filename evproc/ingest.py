@@ -95,16 +95,12 @@ def _replace(tmp: Path, out: Path, overwrite: bool) -> None:
     os.replace(tmp, out)
 
 
-def _remove_stale_partials(out: Path) -> int:
-    """Delete ``.NAME.partial-PID`` / ``.NAME.trash-PID`` siblings left by killed ingests; returns the count."""
-    removed = 0
+def _remove_stale_partials(out: Path) -> None:
+    """Delete ``.NAME.partial-PID`` / ``.NAME.trash-PID`` siblings left by killed ingests."""
     for p in out.parent.glob(f".{out.name}.*-*"):
         kind, _, pid = p.name[len(out.name) + 2:].rpartition("-")
-        if kind not in ("partial", "trash") or not pid.isdigit() or _alive(int(pid)):
-            continue
-        shutil.rmtree(p, ignore_errors=True)
-        removed += 1
-    return removed
+        if kind in ("partial", "trash") and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _alive(pid: int) -> bool:
@@ -112,8 +108,8 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+    except PermissionError:  # exists, owned by someone else
+        pass
     return True
 
 
@@ -185,4 +181,4 @@ def _write_source(writer: StoreWriter, reader: EventReader, width: int, height: 
         writer.append_triggers(triggers)
         bar.update(len(events))
     return {"name": reader.path.name, "format": reader.format_name, "header": reader.header,
-            "n_events": writer.n_events - n0, "skipped": reader.stats.skipped_words + reader.stats.skipped_events}
+            "n_events": writer.n_events - n0, "skipped": reader.stats.skipped}

@@ -171,7 +171,7 @@ def job_key(config: RunConfig, chunks, stores: list[Path]) -> str:
         "settings": config_to_dict(getattr(config, config.pipeline)),
         "per_camera": config_to_dict(config.constellation if config.stereo.source == "constellation"
                                      else config.ring) if config.pipeline == "stereo" else None,
-        "stores": [[str(Path(p).resolve()), open_store(p).n_events, open_store(p).t_last_us] for p in stores],
+        "stores": [[str(Path(p).resolve()), s.n_events, s.t_last_us] for p, s in ((p, open_store(p)) for p in stores)],
         "camera": _file_digest(config.camera), "camera_name": config.camera_name,
         "camera_pose": _file_digest(config.camera_pose) if config.camera_pose else "",
         "detections_csv": _file_digest(Path(config.stereo.detections_csv))
@@ -183,7 +183,8 @@ def job_key(config: RunConfig, chunks, stores: list[Path]) -> str:
 
 
 def _time_range(config: RunConfig, stores: list[Path]) -> tuple[int, int, int]:
-    t_first, t_last, n_events = store_extent(stores)
+    extent = store_extent(stores)
+    t_first, t_last, n_events = extent
     if n_events == 0:
         raise PipelineError(f"run: {stores[0]} holds no events")
     if config.t_start_s is not None:
@@ -192,7 +193,7 @@ def _time_range(config: RunConfig, stores: list[Path]) -> tuple[int, int, int]:
         t_last = min(t_last, int(round(config.t_end_s * 1e6)) - 1)
     if t_last < t_first:
         raise ConfigError(f"config: t_start_s/t_end_s select no time of the recording "
-                          f"({store_extent(stores)[0]} .. {store_extent(stores)[1]} us)")
+                          f"({extent[0]} .. {extent[1]} us)")
     return t_first, t_last, n_events
 
 

@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from .camera import _safe_div
+
 _REFINE_STEPS = 5  # Lambda Twist section 3.6 / PoseLib: a few Gauss-Newton steps reach round-off
 # Problems per block: the ~100 materialized (4, block) intermediates of one block stay in L2 cache
 # (measured 1.5x over one unblocked pass at 65536 problems, float64; 16384 is slower).
@@ -47,10 +49,6 @@ def _sub(a, b):
 
 def _pick(cond, a, b):
     return tuple(jnp.where(cond, ai, bi) for ai, bi in zip(a, b))
-
-
-def _safe_div(num, den, ok):
-    return jnp.where(ok, num / jnp.where(ok, den, 1), 0)
 
 
 def _cubic_single_root(c2, c1, c0):

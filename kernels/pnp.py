@@ -63,7 +63,8 @@ class PnpResult(NamedTuple):
     valid: Array  # (*,) bool
 
 
-def _tangent_basis(b: Array) -> tuple[Array, Array]:
+def tangent_basis(b: Array) -> tuple[Array, Array]:
+    """Orthonormal tangent vectors (*, 3), (*, 3) of unit vectors b (*, 3)."""
     # e1 orthogonal to b from the axis least aligned with b; e2 = b x e1.
     helper = jnp.where(jnp.abs(b[..., :1]) < 0.9, jnp.array([1.0, 0, 0], b.dtype), jnp.array([0, 1.0, 0], b.dtype))
     e1 = jnp.cross(b, helper)
@@ -101,8 +102,10 @@ def _cost(r2: Array, settings: PnpSettings) -> Array:
     return k2 * jnp.log1p(r2 / k2)
 
 
-def _refine_one(R, t, X, b, w_mask, settings: PnpSettings):
-    e1, e2 = _tangent_basis(b)
+def refine_one(R, t, X, b, w_mask, settings: PnpSettings):
+    """LM refinement of one pose (R (3, 3), t (3,)) on the bearing-sphere residuals of points X (N, 3)
+    and unit bearings b (N, 3) with mask w_mask (N,); returns (R, t, rms, covariance). vmap it for batches."""
+    e1, e2 = tangent_basis(b)
 
     def residual_delta(delta, R, t):
         return _residuals(so3.exp(delta[:3]) @ R, t + delta[3:], X, b, e1, e2)
@@ -163,7 +166,7 @@ def _pnp(bearings: Array, points_w: Array, mask: Array, settings: PnpSettings) -
     X3 = jnp.take_along_axis(X, order[..., None], axis=-2)
     Rs, ts, ok = p3p_solve(b3, X3)  # (*, 4, 3, 3), (*, 4, 3), (*, 4)
 
-    e1, e2 = _tangent_basis(b)
+    e1, e2 = tangent_basis(b)
     flat = lambda a: a.reshape(-1, *a.shape[len(batch) :])  # noqa: E731
 
     def hyp_costs(Rs, ts, X, b, e1, e2, w):
@@ -178,7 +181,7 @@ def _pnp(bearings: Array, points_w: Array, mask: Array, settings: PnpSettings) -
     tie = sorted_costs[:, 1] <= 2 * sorted_costs[:, 0] + (settings.loss_scale_rad**2) * 1e-6
     R0 = jnp.take_along_axis(flat(Rs), best[:, None, None, None], axis=1)[:, 0]
     t0 = jnp.take_along_axis(flat(ts), best[:, None, None], axis=1)[:, 0]
-    R, t, rms, cov = jax.vmap(lambda R, t, X, b, w: _refine_one(R, t, X, b, w, settings))(
+    R, t, rms, cov = jax.vmap(lambda R, t, X, b, w: refine_one(R, t, X, b, w, settings))(
         R0, t0, flat(X), flat(b), flat(w_mask)
     )
     valid = jnp.isfinite(costs.min(-1)) & (flat(n_used) >= 3) & jnp.isfinite(rms)

@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from .pnp import tangent_basis
+
 
 def _check(bearings: Array, R: Array, t: Array, mask: Array | None):
     bearings, R, t = jnp.asarray(bearings), jnp.asarray(R), jnp.asarray(t)
@@ -85,10 +87,7 @@ def refine_angular(
 ) -> Array:
     """Gauss-Newton refinement (*, 3) of points X (*, 3) on the tangent-plane angular residuals."""
     b, R, t, mask = _check(bearings, R, t, mask)
-    helper = jnp.where(jnp.abs(b[..., :1]) < 0.9, jnp.array([1.0, 0, 0], b.dtype), jnp.array([0, 1.0, 0], b.dtype))
-    e1 = jnp.cross(b, helper)
-    e1 = e1 / jnp.linalg.norm(e1, axis=-1, keepdims=True)
-    e2 = jnp.cross(b, e1)
+    e1, e2 = tangent_basis(b)
     w = mask.astype(b.dtype)
 
     def residual(X, R, t, b, e1, e2, w):

@@ -22,7 +22,7 @@ import numpy as np
 
 from evproc.kernels.camera import Camera, project, unproject
 from evproc.kernels.p3p import p3p
-from evproc.kernels.pnp import PnpSettings, _refine_one
+from evproc.kernels.pnp import PnpSettings, refine_one
 from evproc.pipelines.settings import PoseSettings
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS
 
@@ -100,7 +100,7 @@ def _scores(camera: Camera, R, t, pixels, points, normals, min_facing_cos: float
 @partial(jax.jit, static_argnames=("settings",))
 def _refine(R, t, bearings, points, settings: PnpSettings):
     mask = jnp.ones(points.shape[0], points.dtype)
-    return _refine_one(R, t, points, bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True), mask,
+    return refine_one(R, t, points, bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True), mask,
                        settings)[:2]
 
 

@@ -39,6 +39,11 @@ class ReaderStats:
     notes: list[str] = field(default_factory=list)
     """Human-readable notes on what was skipped and where (first few)."""
 
+    @property
+    def skipped(self) -> int:
+        """Everything skipped: corrupt words/records plus invalid events."""
+        return self.skipped_words + self.skipped_events
+
 
 class EventReader(abc.ABC):
     """Streams one event file. Subclasses set the class flags and implement the methods."""
