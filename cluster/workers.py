@@ -10,10 +10,14 @@ Why each setting (see docs/cluster.md):
 - JAX persistent compilation cache (``JAX_COMPILATION_CACHE_DIR`` under ``$EVPROC_JAX_CACHE`` or
   ``~/.cache/evproc/jax``, every program cached whatever its compile time): each fresh worker
   process would otherwise spend tens of seconds recompiling the same kernels on every run.
-- ``MALLOC_TRIM_THRESHOLD_=65536`` (dask's own default, which replacing its pre-spawn environment
-  would drop): glibc's dynamic mmap threshold otherwise grows to the largest block freed, so
-  chunk-sized arrays (tens of MB, a different size every chunk) stay in the heap and fragment it;
-  measured on the constellation pipeline: worker RSS 770 MB and growing -> 396 MB, flat.
+- Fixed glibc malloc thresholds, ``MALLOC_MMAP_THRESHOLD_`` 32 MiB and ``MALLOC_TRIM_THRESHOLD_``
+  64 MiB. glibc's default dynamic mmap threshold grows to the largest block freed, so chunk-sized
+  arrays (a different size every chunk) stay in the heap and fragment it: worker RSS 770 MB and
+  growing. dask's own default (trim 65536, which fixes the mmap threshold at 128 KiB) keeps memory
+  flat but maps and unmaps every array above 128 KiB, and the fresh pages' faults cost 28.7 s of
+  kernel time in 130 s of CPU over 260 chunks (2.4 M faults per 40). With the fixed 32 / 64 MiB
+  pair, the same chunks take 1.5 s of kernel time, 1.46x less wall time, and RSS stays flat at
+  506 MB after the first 26 chunks (docs/cluster.md).
 - GPU: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` stops each worker grabbing 75 % of the device,
   and ``XLA_PYTHON_CLIENT_MEM_FRACTION`` bounds what it may take when several share one GPU.
 """
@@ -31,10 +35,12 @@ import dask
 from evproc.errors import ClusterError
 
 
-MALLOC_TRIM_THRESHOLD_B = 65_536
-"""glibc trim (and, once set, fixed mmap) threshold of worker processes, bytes (dask's default)."""
+MALLOC_MMAP_THRESHOLD_B = 32 << 20
+"""glibc mmap threshold of worker processes (fixed: no dynamic growth), bytes."""
+MALLOC_TRIM_THRESHOLD_B = 64 << 20
+"""glibc trim threshold of worker processes, bytes."""
 
-_M_TRIM_THRESHOLD = -1  # mallopt parameter number, glibc malloc.h
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameter numbers, glibc malloc.h
 
 
 @dataclass(frozen=True)
@@ -61,6 +67,7 @@ def worker_environment(settings: WorkerSettings | None = None) -> dict[str, str]
         "MKL_NUM_THREADS": n,
         "NUMBA_NUM_THREADS": n,
         "XLA_FLAGS": _xla_flags(s.threads),
+        "MALLOC_MMAP_THRESHOLD_": str(MALLOC_MMAP_THRESHOLD_B),
         "MALLOC_TRIM_THRESHOLD_": str(MALLOC_TRIM_THRESHOLD_B),
         **jax_cache_environment(),
     }
@@ -102,11 +109,13 @@ def enable_jax_cache() -> Path:
 
 
 def limit_heap_growth() -> bool:
-    """This process's ``MALLOC_TRIM_THRESHOLD_`` set at run time (in-process runs); False without glibc."""
+    """This process's malloc thresholds set at run time as workers get them (in-process runs);
+    False without glibc."""
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None
-        return bool(libc and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD_B))
+        return bool(libc and libc.mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD_B)
+                    and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD_B))
     except (OSError, AttributeError):
         return False
 

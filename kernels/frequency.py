@@ -20,11 +20,13 @@ non-uniform DFT), and :func:`goertzel_power` is the Goertzel recurrence on binne
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._static import EventChunk, check_chunk
 
@@ -88,12 +90,16 @@ def _pixel_frequency(chunk, slot, settings, max_pixels):
     pix = jnp.where(ok, ks // 2, P)
     # Segmented median: sort samples by (pixel, period); pixel p's samples start at off[p].
     # Periods are whole microseconds below 2**31: pack (pixel, period) into one int64 key as above.
+    # Every entry keeps its pixel group (ks // 2, non-decreasing after the first sort), the
+    # entries that are no sample sorting last within it: the keys arrive sorted but for the order
+    # inside each group, which XLA's sort finishes ~1.5x faster than a shuffled array.
+    group = jnp.minimum(ks // 2, P)
     per_us = jnp.where(ok, ts - ts[jnp.maximum(prev, 0)], jnp.iinfo(jnp.int32).max)
-    packed = jax.lax.sort((pix.astype(jnp.int64) << 32) | per_us.astype(jnp.int64))
-    ps = (packed >> 32).astype(jnp.int32)
-    per = jnp.where(ps < P, (packed & 0xFFFFFFFF).astype(jnp.float64), jnp.inf)
-    cnt = jax.ops.segment_sum(jnp.ones_like(ps), ps, num_segments=P + 1)[:P]
-    off = jnp.cumsum(cnt) - cnt
+    packed = jax.lax.sort((group.astype(jnp.int64) << 32) | per_us.astype(jnp.int64))
+    per = (packed & 0xFFFFFFFF).astype(jnp.float64)
+    cnt = jax.ops.segment_sum(ok.astype(jnp.int32), pix, num_segments=P + 1)[:P]
+    size = jax.ops.segment_sum(jnp.ones_like(group), group, num_segments=P + 1)[:P]
+    off = jnp.cumsum(size) - size
     lo = per[jnp.clip(off + (cnt - 1) // 2, 0, n - 1)]
     hi = per[jnp.clip(off + cnt // 2, 0, n - 1)]
     med = jnp.where(cnt > 0, 0.5 * (lo + hi), jnp.nan)
@@ -203,7 +209,13 @@ def _blob_frequency(chunk, segment, settings):
     # Power and SNR come from the signed spectrum itself, which is white for random event times
     # (the running-sum spectrum is not: it rises as 1/f^2 for noise, fine to pick but not to judge).
     line = jnp.take_along_axis(spec, k[:, None], -1)[:, 0]
-    noise = jnp.nanmedian(jnp.where(band, spec, jnp.nan), axis=-1)
+    # The band is a static run of bins: the median over that slice equals nanmedian over the masked
+    # spectrum at a fifth of the cost (XLA sorts 143 bins per blob instead of 1025).
+    in_band = np.flatnonzero((np.arange(nb) * df >= s.min_freq_hz) & (np.arange(nb) * df <= s.max_freq_hz))
+    if in_band.size:
+        noise = jnp.median(spec[:, int(in_band[0]) : int(in_band[-1]) + 1], axis=-1)
+    else:
+        noise = jnp.full(spec.shape[:-1], jnp.nan)
     has = n_ev > 0
     freq = jnp.where(has, (k + jnp.clip(delta, -0.5, 0.5)) * df, jnp.nan)
     snr = jnp.where(has, line / jnp.maximum(noise, 1e-300), jnp.nan)
@@ -263,6 +275,36 @@ def tone_bank(chunk: EventChunk, segment: jax.Array, freqs_hz: jax.Array, max_bl
     return _tone_bank(chunk, jnp.asarray(segment, jnp.int32), freqs_hz, int(max_blobs))
 
 
+# Taylor coefficients of sin (x^1 .. x^17) and cos (x^0 .. x^18): on |x| <= pi/4 the first
+# omitted terms are below 1e-19, so the series is exact to float64 rounding.
+_SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(9))
+_COS_TAYLOR = tuple((-1) ** k / math.factorial(2 * k) for k in range(10))
+
+
+def cos_sin_turns(turns: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(cos(2 pi a), sin(2 pi a))`` of float64 ``turns`` a in [0, 1], both from one reduction.
+
+    The nearest quarter turn q is split off exactly (a - q/4 in [-1/8, 1/8]), the rest is a
+    polynomial on |x| <= pi/4 and the quarter turn a swap of signs. XLA CPU lowers float64 cos
+    and sin to a scalar call each; this is one vectorised elementwise loop, ~2x faster for
+    ``tone_bank`` (131 k events x 4 frequencies: 9.6 -> 4.9 ms) and within 1e-15 of libm.
+    """
+    q = jnp.round(4.0 * turns)
+    x = (2.0 * jnp.pi) * (turns - 0.25 * q)
+    x2 = x * x
+    s = _SIN_TAYLOR[-1]
+    for a in reversed(_SIN_TAYLOR[:-1]):
+        s = s * x2 + a
+    s = s * x
+    c = _COS_TAYLOR[-1]
+    for a in reversed(_COS_TAYLOR[:-1]):
+        c = c * x2 + a
+    quarter = q.astype(jnp.int32) & 3
+    cos = jnp.where(quarter == 0, c, jnp.where(quarter == 1, -s, jnp.where(quarter == 2, -c, s)))
+    sin = jnp.where(quarter == 0, s, jnp.where(quarter == 1, c, jnp.where(quarter == 2, -s, -c)))
+    return cos, sin
+
+
 @partial(jax.jit, static_argnums=(3,))
 def _tone_bank(chunk, segment, freqs_hz, max_blobs):
     ok = chunk.valid & (segment >= 1) & (segment <= max_blobs)
@@ -270,9 +312,9 @@ def _tone_bank(chunk, segment, freqs_hz, max_blobs):
     sign = jnp.where(ok, jnp.where(chunk.p != 0, 1.0, -1.0), 0.0)
     # Phase in cycles reduced modulo 1 in float64 before the trig (t up to 2^31 us).
     cycles = jnp.mod(chunk.t_rel.astype(jnp.float64)[:, None] * (jnp.asarray(freqs_hz, jnp.float64) * 1e-6), 1.0)
-    ang = 2.0 * jnp.pi * cycles
-    re = jax.ops.segment_sum(sign[:, None] * jnp.cos(ang), seg, num_segments=max_blobs + 1)[1:]
-    im = jax.ops.segment_sum(sign[:, None] * jnp.sin(ang), seg, num_segments=max_blobs + 1)[1:]
+    cos, sin = cos_sin_turns(cycles)
+    re = jax.ops.segment_sum(sign[:, None] * cos, seg, num_segments=max_blobs + 1)[1:]
+    im = jax.ops.segment_sum(sign[:, None] * sin, seg, num_segments=max_blobs + 1)[1:]
     n = jax.ops.segment_sum(ok.astype(jnp.float64), seg, num_segments=max_blobs + 1)[1:, None]
     pw = re * re + im * im
     nn = jnp.maximum(n, 1.0)

@@ -31,7 +31,7 @@ import numpy as np
 
 from evproc.errors import PipelineError
 from evproc.events import Events
-from evproc.kernels._static import EventChunk, bucket_size, pad_events
+from evproc.kernels._static import EventChunk, bucket_size, gather_1d, pad_events, scatter_1d
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
 from evproc.kernels.counting import CountSettings, count_windows, event_slots
@@ -125,6 +125,11 @@ def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, pref
     holds (band_tolerance < 1), so it is never labelled: its events only ever reach seg = 0 and
     a count weight of an unkept pixel, and dropping them changes no output.
 
+    The per pixel-polarity counts go to a uint16 table: half the cache footprint of int32 (an
+    EVK4 table is 3.7 MB, and two workers' tables fit a shared 8 MB L3). A count of 2**16 or more
+    would wrap; the table's sum then falls short of the events counted, and only then (a hot
+    pixel with >= 65 536 events in one window) is the window counted again in int32.
+
     Returns ``(keep (N,) bool, n_pixels () int32)``: the pixels that can pass (``prefilter``) or
     that have events (not ``prefilter``), each a full-sensor pass, so only the one needed is made.
     """
@@ -133,17 +138,39 @@ def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, pref
     inside = (jnp.arange(x.shape[0]) < n) & (xi < width) & (yi < height)
     pix = jnp.where(inside, yi * width + xi, n_pix)
     key = pix * 2 + (p != 0).astype(jnp.int32)
-    cnt = jnp.zeros(2 * n_pix, jnp.int32).at[key].add(1, mode="drop").reshape(n_pix, 2)
+
+    def passing(dtype):
+        cnt = scatter_1d(jnp.zeros(2 * n_pix, dtype), key, jnp.ones((), dtype), op="add").reshape(n_pix, 2)
+        c_off, c_on = cnt[:, 0].astype(jnp.int32), cnt[:, 1].astype(jnp.int32)
+        if prefilter:
+            can = jnp.maximum(c_off - 1, 0) + jnp.maximum(c_on - 1, 0) >= min_samples
+        else:
+            can = c_off + c_on > 0
+        return can, jnp.sum(cnt, dtype=jnp.int32)
+
+    can, counted = passing(jnp.uint16)
+    can = jax.lax.cond(counted != jnp.sum(inside, dtype=jnp.int32), lambda: passing(jnp.int32)[0], lambda: can)
+    n_pixels = jnp.sum(can, dtype=jnp.int32)
     if not prefilter:
-        return inside, jnp.sum(cnt[:, 0] + cnt[:, 1] > 0, dtype=jnp.int32)
-    can = jnp.maximum(cnt[:, 0] - 1, 0) + jnp.maximum(cnt[:, 1] - 1, 0) >= min_samples
-    return inside & can[jnp.minimum(pix, n_pix - 1)], jnp.sum(can, dtype=jnp.int32)
+        return inside, n_pixels
+    return inside & gather_1d(can, jnp.minimum(pix, n_pix - 1)), n_pixels
+
+
+def _filter_size(n: int, min_size: int) -> int:
+    """Padded length of a window for the pre-filter: n rounded up to 1/8 of its octave.
+
+    The filter is one small program per length, so steps finer than ``bucket_size``'s (<= 12.5 %
+    padding instead of <= 33 %) cost a few more small compilations and save padded work.
+    """
+    n = max(int(n), int(min_size), 1)
+    step = max(1 << max(n.bit_length() - 4, 0), 1024)
+    return -(-n // step) * step
 
 
 def _plan(ev: Events, s: ConstellationSettings, width: int, height: int, prefilter: bool) -> tuple[Events, int]:
     """(events detection needs, pixel capacity that holds all of their pixels) of one window."""
     n = len(ev)
-    size = bucket_size(n, min_size=s.min_bucket_events)
+    size = _filter_size(n, s.min_bucket_events)
     x, y, p = (np.zeros(size, a.dtype) for a in (ev.x, ev.y, ev.p))
     x[:n], y[:n], p[:n] = ev.x, ev.y, ev.p
     keep, n_pixels = jax.device_get(_pixel_filter(x, y, p, n, width=width, height=height,

@@ -3,12 +3,13 @@ estimator, numpy FFT / DFT and a literal Goertzel loop as references."""
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from oracle import assert_close
 
 from evproc.kernels._static import pad_events
-from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, binned_signal, blob_frequency,
+from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, binned_signal, blob_frequency, cos_sin_turns,
                                       goertzel_power, pixel_frequency, tone_bank)
 
 
@@ -157,3 +158,12 @@ def test_bad_shapes_raise(rng):
         pixel_frequency(ch, np.zeros(3, np.int32), IntervalSettings(), max_pixels=4)
     with pytest.raises(ValueError, match="freqs_hz must have shape"):
         tone_bank(ch, np.zeros(ch.size, np.int32), np.ones((2, 2)), max_blobs=2)
+
+
+def test_cos_sin_turns_matches_libm(rng):
+    """The one-reduction polynomial against numpy's cos/sin, octant edges and both ends included."""
+    turns = np.concatenate([rng.random(200_000), np.arange(9) / 8, np.nextafter(np.arange(1, 9) / 8, 0),
+                            [0.0, 1.0, 1e-300, 1 - 2**-53]])
+    cos, sin = (np.asarray(a) for a in cos_sin_turns(jnp.asarray(turns)))
+    ang = 2 * np.pi * turns
+    assert np.max(np.abs(cos - np.cos(ang))) < 2e-15 and np.max(np.abs(sin - np.sin(ang))) < 2e-15

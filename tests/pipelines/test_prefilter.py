@@ -65,6 +65,29 @@ def test_filter_matches_literal_reference(rng, min_periods):
     assert 0 < keep.sum() < len(ev)
 
 
+@pytest.mark.parametrize("hot", [65_536, 65_537, 131_073])
+def test_filter_exact_when_a_hot_pixel_wraps_the_small_counters(rng, hot):
+    """A pixel with >= 2**16 events of one polarity in a window wraps the uint16 table; the count
+    check must notice and count again in int32 (here the hot pixel would otherwise read 0, 1 or 1)."""
+    width, height = 40, 30
+    base = _near_threshold_events(rng, 400, width, height, 20_000)
+    t = np.concatenate([base.t, np.sort(rng.integers(0, 20_000, hot))])
+    x = np.concatenate([base.x, np.full(hot, 7)])
+    y = np.concatenate([base.y, np.full(hot, 5)])
+    p = np.concatenate([base.p, np.ones(hot, base.p.dtype)])
+    order = np.argsort(t, kind="stable")
+    ev = Events.from_arrays(t[order], x[order], y[order], p[order])
+    keep, n_can, n_active = _reference_keep(ev, width, height, 3)
+    s = ConstellationSettings(min_periods=3, max_pixels=16, min_bucket_events=1024)
+    kept, cap = _plan(ev, s, width, height, prefilter=True)
+    assert keep[(ev.x == 7) & (ev.y == 5)].all() and len(kept) == keep.sum()
+    np.testing.assert_array_equal(kept.t, ev.t[keep])
+    np.testing.assert_array_equal(kept.x, ev.x[keep])
+    assert cap >= max(n_can, 16)
+    _, cap_all = _plan(ev, s, width, height, prefilter=False)
+    assert n_active <= cap_all < 2 * n_active
+
+
 def test_pixels_dropped_never_get_a_frequency(rng):
     """Necessity, checked on pixel_frequency itself: every pixel it gives a frequency survives the filter."""
     width, height = 64, 48
