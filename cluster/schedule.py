@@ -28,7 +28,7 @@ from distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 
 from evproc.cluster.partition import Chunk
-from evproc.cluster.workers import WorkerSettings, check_start_method, dask_config, worker_environment
+from evproc.cluster.workers import PinCpus, WorkerSettings, check_start_method, dask_config, worker_environment
 from evproc.errors import ClusterError
 from evproc.fileio import atomic_write_bytes
 
@@ -205,6 +205,8 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
         except (OSError, TimeoutError) as exc:
             raise ClusterError(f"schedule: cannot reach scheduler {s.scheduler}: {exc}") from exc
         with client:
+            if cluster is not None and s.worker.pin_cpus and hasattr(os, "sched_getaffinity"):
+                client.register_plugin(PinCpus(s.worker.threads, sorted(os.sched_getaffinity(0))))
             dashboard = _dashboard(client)
             if dashboard and importlib.util.find_spec("bokeh") is None:
                 dashboard += " (status pages need bokeh>=3.1 installed on the scheduler)"

@@ -27,10 +27,12 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import dask
+from distributed import WorkerPlugin
 
 from evproc.errors import ClusterError
 
@@ -53,6 +55,8 @@ class WorkerSettings:
     """Whether workers run JAX on a GPU (sets XLA client memory variables)."""
     gpu_mem_fraction: float | None = None
     """Fraction of GPU memory one worker may use, 0-1; None: 1 / workers per GPU left to XLA."""
+    pin_cpus: bool = True
+    """Local clusters: pin worker k to its own ``threads`` CPUs of the client's affinity mask."""
 
 
 def worker_environment(settings: WorkerSettings | None = None) -> dict[str, str]:
@@ -118,6 +122,49 @@ def limit_heap_growth() -> bool:
                     and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD_B))
     except (OSError, AttributeError):
         return False
+
+
+def cpu_share(index: int, threads: int, cpus: Sequence[int]) -> list[int]:
+    """The CPUs of worker ``index``: its own run of ``threads`` CPUs of ``cpus``, wrapping around
+    when there are more worker threads than CPUs."""
+    cpus = sorted(cpus)
+    return sorted({cpus[(index * threads + i) % len(cpus)] for i in range(threads)})
+
+
+def pin_process(cpus: Sequence[int]) -> bool:
+    """Set the CPU affinity of every thread of this process; False where the OS has no affinity."""
+    if not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except ProcessLookupError:  # the thread ended meanwhile
+            pass
+    return True
+
+
+class PinCpus(WorkerPlugin):
+    """Pins each worker of a local cluster (names 0..n-1) to :func:`cpu_share` of the client's CPUs.
+
+    XLA:CPU sizes its thread pool by the affinity mask and runs independent parts of a program on
+    it (no XLA flag limits that); an unpinned worker took 1.47 CPU-ms per ms of wall time, its idle
+    pool threads spinning on the other workers' cores. Pinned before its first JAX call, a worker's
+    pool has its own CPUs only: on 2 cores, the detection program of a 20 ms EVK4 window costs
+    32.9 CPU-ms pinned against 39.6 unpinned (docs/cluster.md).
+    """
+
+    name = "evproc-pin-cpus"
+
+    def __init__(self, threads: int, cpus: Sequence[int]) -> None:
+        self.threads, self.cpus = int(threads), sorted(cpus)
+
+    def setup(self, worker) -> None:
+        if isinstance(worker.name, int):
+            pin_process(cpu_share(worker.name, self.threads, self.cpus))
 
 
 def _xla_flags(threads: int) -> str:

@@ -33,3 +33,9 @@ def window_counts(chunk: Chunk, *, t: np.ndarray, window_us: int, step_us: int,
     t0 = np.arange(chunk.t0_us, chunk.t1_us, step_us, dtype=np.int64)
     n = np.searchsorted(sub, t0 + window_us) - np.searchsorted(sub, t0)
     return {"t0_us": t0, "n": n.astype(np.int64), "pid": np.full(t0.shape, os.getpid(), np.int64)}
+
+
+def affinity(chunk: Chunk) -> dict[str, np.ndarray]:
+    """The CPU affinity of the process (as a bit mask) that ran this chunk, and its pid."""
+    mask = sum(1 << c for c in os.sched_getaffinity(0))
+    return {"mask": np.array([mask], np.int64), "pid": np.array([os.getpid()], np.int64)}

@@ -164,3 +164,18 @@ def test_killed_run_resumes_and_gives_same_files(tmp_path):
         np.testing.assert_array_equal(a["t0_us"], b["t0_us"])
         np.testing.assert_array_equal(a["n"], b["n"])
     assert not list((out / "chunks").glob(".tmp-*"))
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is Linux-only")
+def test_local_workers_are_pinned_to_their_own_cpus(rng, tmp_path):
+    """Each local worker runs on its own CPU (JAX sizes its thread pool by the affinity mask)."""
+    _, chunks = _job(rng, 6)
+    res = run_chunks(chunkfns.affinity, chunks, out_dir=tmp_path, job_key="pin",
+                     settings=ScheduleSettings(n_workers=2, progress=False), log=lambda m: None)
+    table = merge_tables(res.paths)
+    by_pid = dict(zip(table["pid"].tolist(), table["mask"].tolist()))
+    cpus = sorted(os.sched_getaffinity(0))
+    assert all(bin(m).count("1") == 1 and m.bit_length() - 1 in cpus for m in by_pid.values())
+    if len(cpus) >= 2 and len(by_pid) == 2:
+        a, b = by_pid.values()
+        assert a != b

@@ -59,3 +59,11 @@ def test_heap_thresholds_reuse_chunk_temporaries_and_stay_bounded():
     limited, trim = _heap("limit"), _heap("trim64k")
     assert limited["grew_mb"] < 12 + 2 * 30  # the kept 12 MB plus at most two chunk-sized holes
     assert trim["faults"] > 5 * limited["faults"]
+
+
+def test_cpu_share_gives_each_worker_its_own_cpus_then_wraps():
+    from evproc.cluster.workers import cpu_share
+
+    assert [cpu_share(k, 1, [0, 1]) for k in range(3)] == [[0], [1], [0]]
+    assert [cpu_share(k, 2, [4, 5, 6, 7]) for k in range(2)] == [[4, 5], [6, 7]]
+    assert cpu_share(0, 3, [2, 3]) == [2, 3]
