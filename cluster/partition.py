@@ -25,8 +25,8 @@ class PartitionSettings:
     """Core length of one chunk, s; None: chosen from the event rate (see events_per_task)."""
     n_chunks: int | None = None
     """Exact number of chunks (overrides chunk_s); None: not fixed."""
-    events_per_task: int = 2_000_000
-    """Target events per task when chunk_s is None (~0.1-1 s of work at 2-20 M events/s), events."""
+    events_per_task: int = 4_000_000
+    """Target events per task when chunk_s is None (~0.2-2 s of work at 2-20 M events/s), events."""
     max_chunks: int = 100_000
     """Upper bound on the number of chunks (bounds scheduler overhead), chunks."""
 

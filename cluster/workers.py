@@ -17,7 +17,9 @@ Why each setting (see docs/cluster.md):
   flat but maps and unmaps every array above 128 KiB, and the fresh pages' faults cost 28.7 s of
   kernel time in 130 s of CPU over 260 chunks (2.4 M faults per 40). With the fixed 32 / 64 MiB
   pair, the same chunks take 1.5 s of kernel time, 1.46x less wall time, and RSS stays flat at
-  506 MB after the first 26 chunks (docs/cluster.md).
+  506 MB after the first 26 chunks (docs/cluster.md). Each malloc arena keeps up to the trim
+  threshold of free memory, and glibc opens one per thread that allocates (executor, XLA pool,
+  ...), so ``MALLOC_ARENA_MAX=2`` bounds what a worker holds back.
 - GPU: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` stops each worker grabbing 75 % of the device,
   and ``XLA_PYTHON_CLIENT_MEM_FRACTION`` bounds what it may take when several share one GPU.
 """
@@ -41,8 +43,10 @@ MALLOC_MMAP_THRESHOLD_B = 32 << 20
 """glibc mmap threshold of worker processes (fixed: no dynamic growth), bytes."""
 MALLOC_TRIM_THRESHOLD_B = 64 << 20
 """glibc trim threshold of worker processes, bytes."""
+MALLOC_ARENA_MAX = 2
+"""glibc malloc arenas of worker processes (each keeps up to the trim threshold of free memory)."""
 
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameter numbers, glibc malloc.h
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8  # mallopt parameters, glibc malloc.h
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,7 @@ def worker_environment(settings: WorkerSettings | None = None) -> dict[str, str]
         "XLA_FLAGS": _xla_flags(s.threads),
         "MALLOC_MMAP_THRESHOLD_": str(MALLOC_MMAP_THRESHOLD_B),
         "MALLOC_TRIM_THRESHOLD_": str(MALLOC_TRIM_THRESHOLD_B),
+        "MALLOC_ARENA_MAX": str(MALLOC_ARENA_MAX),
         **jax_cache_environment(),
     }
     if s.gpu:
@@ -119,7 +124,8 @@ def limit_heap_growth() -> bool:
     try:
         libc = ctypes.CDLL(name) if name else None
         return bool(libc and libc.mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD_B)
-                    and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD_B))
+                    and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD_B)
+                    and libc.mallopt(_M_ARENA_MAX, MALLOC_ARENA_MAX))
     except (OSError, AttributeError):
         return False
 

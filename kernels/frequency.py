@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._static import EventChunk, check_chunk
+from ._static import EventChunk, check_chunk, gather_1d, prefix_count, scatter_1d
 
 
 @jax.tree_util.register_dataclass
@@ -81,8 +81,12 @@ def _pixel_frequency(chunk, slot, settings, max_pixels):
     gap = jnp.concatenate([jnp.zeros(1, jnp.int32), ts[1:] - ts[:-1]])
     min_period_us = 1e6 / s.max_freq_hz
     start = (ks < 2 * P) & (first | (gap > 0.5 * min_period_us))
-    # Previous burst start of the same key: exclusive running max of start indices.
-    last_start = jax.lax.cummax(jnp.where(start, idx, -1))
+    # Previous burst start of the same key: exclusive running max of start indices, built as "the
+    # k-th start" for k = starts so far (a blocked prefix count, a scatter and a gather: 0.5 ms at
+    # 131 k events where XLA CPU's cummax takes 2.6 ms).
+    n_start = prefix_count(start)
+    kth = scatter_1d(jnp.zeros(n, jnp.int32), jnp.where(start, n_start - 1, n), idx)
+    last_start = jnp.where(n_start > 0, gather_1d(kth, n_start - 1), -1)
     prev = jnp.concatenate([jnp.full(1, -1, jnp.int32), last_start[:-1]])
     has_prev = start & ~first & (prev >= 0) & (ks[jnp.maximum(prev, 0)] == ks)
     period = (ts - ts[jnp.maximum(prev, 0)]).astype(jnp.float64)

@@ -18,6 +18,7 @@ def test_environment_fixes_malloc_thresholds_and_limits_threads():
     env = worker_environment(WorkerSettings(threads=2))
     assert env["MALLOC_MMAP_THRESHOLD_"] == str(MALLOC_MMAP_THRESHOLD_B) == str(32 * 2**20)
     assert env["MALLOC_TRIM_THRESHOLD_"] == str(MALLOC_TRIM_THRESHOLD_B) == str(64 * 2**20)
+    assert env["MALLOC_ARENA_MAX"] == "2"
     assert env["OMP_NUM_THREADS"] == env["NUMBA_NUM_THREADS"] == "2"
     assert "intra_op_parallelism_threads=2" in env["XLA_FLAGS"]
     with pytest.raises(ClusterError, match="threads"):
