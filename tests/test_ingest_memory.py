@@ -60,5 +60,5 @@ def test_ingest_peak_memory_independent_of_file_size(tmp_path, rng):
     store = open_store(tmp_path / "big.zarr")
     assert store.n_events == 16 * BATCH_EVENTS and store.t_last_us == t_last
     assert peak_big < 1024, f"ingest of a {big.stat().st_size / MIB:.0f} MiB file peaked at {peak_big:.0f} MiB"
-    # 4x the file, same memory: only the read buffer and the in-flight chunks are held.
+    # 4x the file, same memory: only the two read buffers and the in-flight chunks are held.
     assert peak_big < peak_small + 64, f"peak RSS {peak_small:.0f} MiB -> {peak_big:.0f} MiB for 4x the file"

@@ -8,6 +8,7 @@ decoded never depends on the chunk size. Each kernel call fills fresh output arr
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import ClassVar
@@ -136,19 +137,33 @@ class RawWordReader(EventReader):
         tr_cap = max(chunk_bytes // 64, 16)
         state = self._new_state()
         counters = np.zeros(3, dtype=np.int64)
-        buf = np.empty(chunk_bytes + wb, dtype=np.uint8)
+        # Two read buffers: while one is decoded a reader thread fills the other (readinto releases
+        # the GIL), so a file that is not in the page cache streams from disk during the decode
+        # instead of between decodes.
+        bufs = [np.empty(chunk_bytes + wb, dtype=np.uint8) for _ in range(2)]
         carry = 0
         buf_offset = self.data_offset  # file offset of buf[0], B
         self._fh = self.path.open("rb")
-        with self._fh as fh, ThreadPoolExecutor(max_workers=1, thread_name_prefix="evproc-decode") as pool:
+        with self._fh as fh, ThreadPoolExecutor(max_workers=1, thread_name_prefix="evproc-decode") as pool, \
+                ThreadPoolExecutor(max_workers=1, thread_name_prefix="evproc-read") as reader:
             fh.seek(buf_offset)
+            if hasattr(os, "posix_fadvise"):
+                os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_SEQUENTIAL)
+            pending = reader.submit(fh.readinto, memoryview(bufs[0])[:chunk_bytes])
+            k = 0
             while True:
-                got = fh.readinto(memoryview(buf)[carry : carry + chunk_bytes])
+                buf = bufs[k]
+                got = pending.result()
                 if not got:
                     break
                 total = carry + got
                 n_words = total // wb
                 words = buf[: n_words * wb].view(f"<u{wb}")
+                # The bytes after the last whole word start the next buffer; read on behind them.
+                carry = total - n_words * wb
+                nxt = bufs[1 - k]
+                nxt[:carry] = buf[n_words * wb : total]
+                pending = reader.submit(fh.readinto, memoryview(nxt)[carry : carry + chunk_bytes])
                 pos = 0
                 while pos < n_words:
                     ahead = self._decode_ahead(pool, words, pos, n_words, state, width, height, skip,
@@ -186,9 +201,8 @@ class RawWordReader(EventReader):
                         # not, and the next part is decoded again from the true state).
                         pos, batches = self._join_ahead(ahead, state, words, buf_offset, width, height)
                         yield from batches
-                carry = total - n_words * wb
-                buf[:carry] = buf[n_words * wb : total]
                 buf_offset += n_words * wb
+                k = 1 - k
         if carry:
             what = (
                 f"truncated {self.label} data: {carry} trailing byte(s) at byte offset {buf_offset} "
