@@ -279,34 +279,33 @@ def tone_bank(chunk: EventChunk, segment: jax.Array, freqs_hz: jax.Array, max_bl
     return _tone_bank(chunk, jnp.asarray(segment, jnp.int32), freqs_hz, int(max_blobs))
 
 
-# Taylor coefficients of sin (x^1 .. x^17) and cos (x^0 .. x^18): on |x| <= pi/4 the first
-# omitted terms are below 1e-19, so the series is exact to float64 rounding.
-_SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(9))
-_COS_TAYLOR = tuple((-1) ** k / math.factorial(2 * k) for k in range(10))
+# Taylor coefficients of sin, x^1 .. x^21: on |x| <= pi/2 the first omitted term is below 2e-18,
+# so the series is exact to float64 rounding.
+_SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(11))
 
 
-def cos_sin_turns(turns: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(cos(2 pi a), sin(2 pi a))`` of float64 ``turns`` a in [0, 1], both from one reduction.
-
-    The nearest quarter turn q is split off exactly (a - q/4 in [-1/8, 1/8]), the rest is a
-    polynomial on |x| <= pi/4 and the quarter turn a swap of signs. XLA CPU lowers float64 cos
-    and sin to a scalar call each; this is one vectorised elementwise loop, ~2x faster for
-    ``tone_bank`` (131 k events x 4 frequencies: 9.6 -> 4.9 ms) and within 1e-15 of libm.
-    """
-    q = jnp.round(4.0 * turns)
-    x = (2.0 * jnp.pi) * (turns - 0.25 * q)
+def _sin_turns(turns: jax.Array) -> jax.Array:
+    """``sin(2 pi a)`` of float64 turns a: the nearest half turn h is split off exactly (a - h/2 in
+    [-1/4, 1/4]), the rest is one odd polynomial, and h's parity the sign; no selects, so XLA
+    vectorises the loop."""
+    h = jnp.round(2.0 * turns)
+    x = (2.0 * jnp.pi) * (turns - 0.5 * h)
     x2 = x * x
     s = _SIN_TAYLOR[-1]
     for a in reversed(_SIN_TAYLOR[:-1]):
         s = s * x2 + a
-    s = s * x
-    c = _COS_TAYLOR[-1]
-    for a in reversed(_COS_TAYLOR[:-1]):
-        c = c * x2 + a
-    quarter = q.astype(jnp.int32) & 3
-    cos = jnp.where(quarter == 0, c, jnp.where(quarter == 1, -s, jnp.where(quarter == 2, -c, s)))
-    sin = jnp.where(quarter == 0, s, jnp.where(quarter == 1, c, jnp.where(quarter == 2, -s, -c)))
-    return cos, sin
+    parity = h - 2.0 * jnp.floor(0.5 * h)
+    return (1.0 - 2.0 * parity) * (s * x)
+
+
+def cos_sin_turns(turns: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(cos(2 pi a), sin(2 pi a))`` of float64 ``turns`` a in [0, 1] (cos as a quarter turn on).
+
+    XLA CPU lowers float64 cos and sin to a scalar call per element; one branch-free polynomial
+    per output is a vectorised loop: 131 k events x 4 frequencies on one core 22.5 -> 4.0 ms
+    (``tone_bank`` 9.6 -> 4.9 ms on two), within 2e-15 of libm.
+    """
+    return _sin_turns(turns + 0.25), _sin_turns(turns)
 
 
 @partial(jax.jit, static_argnums=(3,))
