@@ -302,8 +302,8 @@ def cos_sin_turns(turns: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(cos(2 pi a), sin(2 pi a))`` of float64 ``turns`` a in [0, 1] (cos as a quarter turn on).
 
     XLA CPU lowers float64 cos and sin to a scalar call per element; one branch-free polynomial
-    per output is a vectorised loop: 131 k events x 4 frequencies on one core 22.5 -> 4.0 ms
-    (``tone_bank`` 9.6 -> 4.9 ms on two), within 2e-15 of libm.
+    per output is a vectorised loop: 131 k events x 4 frequencies on one core take 4.0 ms against
+    22.5 ms for ``jnp.cos`` + ``jnp.sin``, and agree with libm within 2e-15.
     """
     return _sin_turns(turns + 0.25), _sin_turns(turns)
 
