@@ -130,13 +130,10 @@ def generate(path: Path, n_events: int, seed: int, scene: SceneSettings) -> None
 # -- measurements, each in a child process -----------------------------------------------------------
 
 
-def _decode_ours(path: str, split_words: int | None = None) -> dict:
-    """Our reader in-process; ``split_words > 0`` decodes on two threads (see _raw_reader.SPLIT_WORDS)."""
-    from evproc.io import _raw_reader
+def _decode_ours(path: str, threads: int = 1) -> dict:
+    """Our reader in-process with ``ReaderSettings(decode_threads=threads)``."""
+    from evproc.io.base import ReaderSettings
     from evproc.io.evt3 import Evt3Reader
-
-    if split_words is not None:
-        _raw_reader.SPLIT_WORDS = split_words
 
     # Load the cached numba kernel before timing, on a tiny file.
     warm = Path(tempfile.mkdtemp()) / "warm.raw"
@@ -152,7 +149,7 @@ def _decode_ours(path: str, split_words: int | None = None) -> dict:
     n = 0
     t_last = -1
     start, cpu = time.perf_counter(), time.process_time()
-    with Evt3Reader(path) as reader:
+    with Evt3Reader(path, ReaderSettings(decode_threads=threads)) as reader:
         for events, _ in reader.chunks():
             n += len(events)
             if len(events):
@@ -234,7 +231,7 @@ def _peak_rss_mib() -> float:
     return float("nan")
 
 
-WORKERS = {"ours": _decode_ours, "ours-2-threads": lambda path: _decode_ours(path, 1 << 21),
+WORKERS = {"ours": _decode_ours, "ours-2-threads": lambda path: _decode_ours(path, 2),
            "expelliarmus": _decode_expelliarmus, "evlib": _decode_evlib, "ingest": _ingest,
            "ingest-start-up": _ingest_start_up,
            "ingest-zarr": lambda path: _ingest_in_process(path, "zarr"),

@@ -24,12 +24,15 @@ from evproc.io.raw_header import parse_header, read_header
 _MAX_NOTES = 5
 
 SPLIT_WORDS = 0
-"""Words per part of a two-thread decode step, or 0 for one thread (the default). With it set (e.g.
-1 << 21: 4 MiB of EVT 3.0), one thread decodes a part while a second decodes the next from a
-predicted state, which is checked once the first arrives there (a wrong prediction only costs a
-re-decode). Off by default: on this shared 2-core machine it added ~20 % CPU and ~180 MiB of peak
-memory and no wall-clock gain (no core was free), and ingest's compression already uses the
-second core; see docs/store.md."""
+"""Words per part of a two-thread decode step whatever ``ReaderSettings.decode_threads`` says, or 0
+(the default: parts of ``TWO_THREAD_WORDS`` with ``decode_threads=2``, one thread otherwise); the
+tests and fuzzers set it to tiny parts. One thread decodes a part while a second decodes the next
+from a predicted state, which is checked once the first arrives there (a wrong prediction only
+costs a re-decode)."""
+TWO_THREAD_WORDS = 1 << 20
+"""Words per part with ``decode_threads=2`` (2 MiB of EVT 3.0). Measured on the 100 M-event LED
+file, best of 3 (M events/s): one thread 217; parts of 2**19 words 333, 2**20 332, 2**21 293
+(2**21 words there hold more than SPLIT_EVENTS, so the second thread stops early and waits)."""
 SPLIT_EVENTS = 1 << 22
 """Most events the second thread decodes ahead (52 MiB of output) before it waits to be joined."""
 
@@ -218,13 +221,14 @@ class RawWordReader(EventReader):
         raise DecodeError(f"{self.path}: {what} at byte offset {buf_offset + pos * self.word_bytes}")
 
     def _decode_ahead(self, pool, words, pos, n_words, state, width, height, skip, ev_cap, tr_cap):
-        """Start the second thread on the part after ``words[pos : pos + SPLIT_WORDS]``, if any.
+        """Start the second thread on the part after the next part of ``words`` from pos, if any.
 
         Returns ``(q, predicted_state, future)`` (decoding in the first thread must stop at ``q``)
         or None when the rest is too short to share or has no split point."""
-        if SPLIT_WORDS <= 0 or n_words - pos < 2 * SPLIT_WORDS:
+        part = SPLIT_WORDS or (TWO_THREAD_WORDS if self.settings.decode_threads == 2 else 0)
+        if part <= 0 or n_words - pos < 2 * part:
             return None
-        q, guess = self._split_point(words[pos:], SPLIT_WORDS, state)
+        q, guess = self._split_point(words[pos:], part, state)
         if q < 0:
             return None
         q += pos

@@ -26,6 +26,10 @@ class ReaderSettings:
     """Bytes of the source read per step (bounds memory), B."""
     on_corrupt: OnCorrupt = "error"
     """'error': raise DecodeError naming file and byte offset; 'skip': skip and count."""
+    decode_threads: int = 1
+    """Threads of the EVT 3.0 word decoder: 1, or 2 (a second thread decodes ahead from a predicted
+    state, checked when the first arrives; ~1.5x the events per second on two idle cores and up
+    to ~60 MiB more memory; ``evproc ingest`` keeps 1, its compression uses the second core)."""
 
 
 @dataclass
@@ -60,6 +64,8 @@ class EventReader(abc.ABC):
     def __init__(self, path: str | Path, settings: ReaderSettings | None = None) -> None:
         self.path = Path(path)
         self.settings = settings or ReaderSettings()
+        if self.settings.decode_threads not in (1, 2):
+            raise ValueError(f"ReaderSettings.decode_threads must be 1 or 2, got {self.settings.decode_threads!r}")
         self.stats = ReaderStats()
         self._width: int | None = None
         self._height: int | None = None

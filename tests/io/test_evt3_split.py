@@ -82,3 +82,33 @@ def test_split_point_predicts_the_decoded_state(rng):
         pos, _, _, err = k.decode_words(words[:q], 0, state, 1280, 720, False, *out, *tr, np.zeros(3, np.int64))
         assert (pos, err) == (q, 0)
         np.testing.assert_array_equal(guess, state)
+
+
+def test_two_decode_threads_at_the_real_part_size_equal_one(tmp_path, rng, accepted):
+    """ReaderSettings(decode_threads=2) with its own part size (TWO_THREAD_WORDS, several parts per
+    64 MiB read) gives exactly the one-thread result on a multi-megabyte LED-like file."""
+    from evproc.events import Events
+    from evproc.io.base import ReaderSettings
+    from evproc.io.evt3 import Evt3Reader
+    from evproc.io.evt3_writer import Evt3Writer
+
+    n = 3_000_000
+    t = np.sort(rng.integers(0, 40_000_000, n))  # spans two 24-bit time wraps
+    x, y = rng.integers(0, 1280, n), rng.integers(0, 720, n)
+    path = tmp_path / "big.raw"
+    with Evt3Writer(path, width=1280, height=720) as w:
+        w.write(Events.from_arrays(t, x, y, rng.integers(0, 2, n)))
+    assert path.stat().st_size // 2 > 4 * _raw_reader.TWO_THREAD_WORDS
+
+    def read(threads, chunk_bytes):
+        with Evt3Reader(path, ReaderSettings(decode_threads=threads, chunk_bytes=chunk_bytes)) as r:
+            parts = [ev for ev, _ in r.chunks()]
+        return [np.concatenate([getattr(ev, c) for ev in parts]) for c in "txyp"]
+
+    one = read(1, 64 * 1024 * 1024)
+    for chunk_bytes in (64 * 1024 * 1024, 5 * 1024 * 1024 + 3):
+        two = read(2, chunk_bytes)
+        assert all(np.array_equal(a, b) for a, b in zip(one, two))
+    assert np.array_equal(one[0], t) and accepted["accepted"] > 0
+    with pytest.raises(ValueError, match="decode_threads"):
+        Evt3Reader(path, ReaderSettings(decode_threads=3))
