@@ -131,7 +131,7 @@ class EventStore:
                 raise StoreError(f"{self.path}: events/{c} has {arr.shape[0]} entries, attrs say {self.n_events}")
         self.chunk_events = int(self._ev["t"].chunks[0])
         self._ms: np.ndarray | None = None
-        self._t_cache: tuple[int, np.ndarray] | None = None
+        self._t_cache: tuple[tuple[int, np.ndarray], ...] = ()
 
     @property
     def ms_to_idx(self) -> np.ndarray:
@@ -141,21 +141,39 @@ class EventStore:
         return self._ms
 
     def _t_chunk(self, ci: int) -> np.ndarray:
-        # One decoded chunk of t is cached: nearby lookups (a window's two ends) hit it. The tuple is
-        # read and replaced whole, so threads sharing a store (dask tasks) never mix two chunks.
+        # The last two decoded chunks of t are cached: a window's two ends hit them, and its read
+        # reuses them. The tuple is read and replaced whole, so threads sharing a store (dask
+        # tasks) never see a half-updated cache.
         cache = self._t_cache
-        if cache is None or cache[0] != ci:
-            c = self.chunk_events
-            cache = (ci, self._ev["t"][ci * c : min((ci + 1) * c, self.n_events)])
-            self._t_cache = cache
-        return cache[1]
+        for cj, values in cache:
+            if cj == ci:
+                return values
+        c = self.chunk_events
+        values = self._ev["t"][ci * c : min((ci + 1) * c, self.n_events)]
+        self._t_cache = (cache[-1:] if cache else ()) + ((ci, values),)
+        return values
 
     def _t_between(self, lo: int, hi: int) -> np.ndarray:
+        """t of events [lo, hi); a view of a cached chunk when it lies in one, else a new array
+        that takes whatever the cache holds of its first and last chunk and decodes the rest."""
         c = self.chunk_events
-        if lo // c == (hi - 1) // c:
-            base = (lo // c) * c
-            return self._t_chunk(lo // c)[lo - base : hi - base]
-        return self._ev["t"][lo:hi]
+        first, last = lo // c, (hi - 1) // c
+        if first == last:
+            return self._t_chunk(first)[lo - first * c : hi - first * c]
+        cached = dict(self._t_cache)
+        if first not in cached and last not in cached:
+            return self._ev["t"][lo:hi]
+        out = np.empty(hi - lo, self._ev["t"].dtype)
+        a, b = lo, hi
+        if first in cached:
+            a = (first + 1) * c
+            out[: a - lo] = cached[first][lo - first * c :]
+        if last in cached:
+            b = last * c
+            out[b - lo :] = cached[last][: hi - b]
+        if b > a:
+            out[a - lo : b - lo] = self._ev["t"][a:b]
+        return out
 
     def _bin_bounds(self, t_us: int) -> tuple[int, int] | int:
         """Index bounds [lo, hi) holding the first event with t >= t_us, or the answer itself."""
@@ -193,8 +211,11 @@ class EventStore:
         i0, i1 = self.index_of_time(t0_us), self.index_of_time(t1_us)
         if i1 <= i0:
             return Events.empty()
-        # The lookups left t's chunk decoded in the cache: reuse it instead of decoding t again.
-        t = np.array(self._t_between(i0, i1))
+        # The lookups left t's end chunks decoded in the cache: reuse them instead of decoding again.
+        c = self.chunk_events
+        t = self._t_between(i0, i1)
+        if i0 // c == (i1 - 1) // c:
+            t = t.copy()  # a view of the cache
         return Events(t, *(self._ev[c][i0:i1] for c in _COLUMNS[1:]))
 
     def triggers(self) -> Triggers:

@@ -86,6 +86,24 @@ def test_read_window_matches_brute_force(recording, rng):
         assert_events_equal(store.read_window(int(t0), t1), events.take(mask))
 
 
+def test_read_window_reuses_cached_end_chunks_exactly(recording, rng):
+    """Windows over 1-6 chunks after lookups that leave none, one or both end chunks of t cached:
+    the assembled t (and the other columns) equal brute force, and a returned t is never a view
+    of the cache (writing into it leaves the next read intact)."""
+    store, events = recording
+    c = store.chunk_events
+    for _ in range(150):
+        i0 = int(rng.integers(0, len(events) - 1))
+        i1 = int(min(len(events), i0 + rng.integers(1, 6 * c)))
+        for probe in rng.choice([i0, i1 - 1, int(rng.integers(0, len(events)))], size=int(rng.integers(0, 3))):
+            store.index_of_time(int(events.t[probe]))
+        t0, t1 = int(events.t[i0]), int(events.t[i1 - 1]) + 1
+        got = store.read_window(t0, t1)
+        assert_events_equal(got, events.take((events.t >= t0) & (events.t < t1)))
+        got.t[:] = -1
+    assert_events_equal(store.read_range(0, len(events)), events)
+
+
 @pytest.mark.parametrize("window_us,halo_us", [(1000, 0), (2500, 700), (333, 5000), (10**8, 10)])
 def test_iter_windows_matches_brute_force(recording, rng, window_us, halo_us):
     store, events = recording
