@@ -198,11 +198,11 @@ def _blob_frequency(chunk, segment, settings):
     gain = 4.0 * jnp.sin(jnp.pi * kk / s.n_bins) ** 2
     power = jnp.where(kk > 0, spec / jnp.where(kk > 0, gain, 1.0), 0.0)
     df = 1e6 / (s.bin_us * s.n_bins)
-    freqs = kk * df
-    band = (freqs >= s.min_freq_hz) & (freqs <= s.max_freq_hz)
+    nb = power.shape[-1]
+    # The search band is static: a constant mask, and below a constant slice of bins.
+    band = (np.arange(nb) * df >= s.min_freq_hz) & (np.arange(nb) * df <= s.max_freq_hz)
     k = jnp.argmax(jnp.where(band, power, -1.0), axis=-1)
     peak = jnp.take_along_axis(power, k[:, None], -1)[:, 0]
-    nb = power.shape[-1]
     left = jnp.take_along_axis(power, jnp.maximum(k - 1, 0)[:, None], -1)[:, 0]
     right = jnp.take_along_axis(power, jnp.minimum(k + 1, nb - 1)[:, None], -1)[:, 0]
     # Quadratic interpolation of log power (Gaussian-peak estimator) for a sub-bin frequency.
@@ -213,9 +213,9 @@ def _blob_frequency(chunk, segment, settings):
     # Power and SNR come from the signed spectrum itself, which is white for random event times
     # (the running-sum spectrum is not: it rises as 1/f^2 for noise, fine to pick but not to judge).
     line = jnp.take_along_axis(spec, k[:, None], -1)[:, 0]
-    # The band is a static run of bins: the median over that slice equals nanmedian over the masked
+    # The band is a run of bins: the median over that slice equals nanmedian over the masked
     # spectrum at a fifth of the cost (XLA sorts 143 bins per blob instead of 1025).
-    in_band = np.flatnonzero((np.arange(nb) * df >= s.min_freq_hz) & (np.arange(nb) * df <= s.max_freq_hz))
+    in_band = np.flatnonzero(band)
     if in_band.size:
         noise = jnp.median(spec[:, int(in_band[0]) : int(in_band[-1]) + 1], axis=-1)
     else:

@@ -212,10 +212,9 @@ class EventStore:
         if i1 <= i0:
             return Events.empty()
         # The lookups left t's end chunks decoded in the cache: reuse them instead of decoding again.
-        c = self.chunk_events
         t = self._t_between(i0, i1)
-        if i0 // c == (i1 - 1) // c:
-            t = t.copy()  # a view of the cache
+        if i0 // self.chunk_events == (i1 - 1) // self.chunk_events:
+            t = t.copy()  # a view of the cached chunk
         return Events(t, *(self._ev[c][i0:i1] for c in _COLUMNS[1:]))
 
     def triggers(self) -> Triggers:
