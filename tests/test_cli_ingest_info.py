@@ -146,3 +146,14 @@ def test_raw_file_peak_rate_streams_across_chunks(tmp_path, rng):
         rep = info(tmp_path / "a.txt", settings=ReaderSettings(chunk_bytes=chunk_bytes))
         assert rep.peak_rate_ev_s == per_ms.max() * 1000
         assert rep.mean_rate_ev_s == pytest.approx(4000 / ((ev.t[-1] - ev.t[0]) * 1e-6))
+
+
+def test_cli_caps_openblas_threads_unless_the_user_set_them(monkeypatch, capsys):
+    import os
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    assert main([]) == 2  # no command: help, exit 2; the variable is set before the parsers load
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "1"
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "4")
+    main([])
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "4"

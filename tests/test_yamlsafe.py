@@ -96,3 +96,24 @@ def test_run_flags_merge_over_the_config_file(tmp_path, monkeypatch):
     cfg.write_text("recording: r.zarr\ncamera: c.yaml\nmarker: m.yaml\noutput: o\n")
     config = _merge_flags(cfg, {"output": "o2"})
     assert config.output == tmp_path / "o2" and config.recording == cfg.parent.resolve() / "r.zarr"
+
+
+def test_run_flag_supplies_a_key_the_config_file_lacks(tmp_path, monkeypatch):
+    # The file alone is incomplete (no recording); only the merged config may be validated.
+    import evproc.run
+    from evproc.cli.main import main
+
+    seen = []
+
+    def fake_run(config):
+        seen.append(config)
+        raise SystemExit(0)
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(evproc.run, "run", fake_run)
+    (tmp_path / "run.yaml").write_text("camera: c.yaml\nmarker: m.yaml\noutput: o\n")
+    with pytest.raises(SystemExit):
+        main(["run", "run.yaml", "--recording", "r.zarr"])
+    assert [c.recording for c in seen] == [tmp_path / "r.zarr"]
+    # Without the flag the same file is refused, naming the file and the missing key.
+    assert main(["run", "run.yaml"]) != 0

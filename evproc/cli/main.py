@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 from types import ModuleType
@@ -40,6 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Before numpy loads (the parsers import it): numpy maths in the CLI process is element-wise
+    # or 3x3 (norms, rotations), and evproc parallelizes with processes and writer threads, so
+    # OpenBLAS's thread pool only spins while the process starts: 0.25 of the 3.4 CPU-s of a
+    # whole-process ingest of 100 M events; the demo's wall time is unchanged. Dask workers get
+    # the same setting from cluster.workers. A value the user set wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

@@ -69,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
                 raise ConfigError(f"run: a manifest takes no --{next(iter(flags)).replace('_', '-')}")
             configs = load_manifest(args.config)
         else:
-            base = load_run_config(args.config)
-            configs = [base if not flags else _merge_flags(args.config, flags)]
+            # With flags, only the merged config is validated: a flag may supply what the file lacks.
+            configs = [_merge_flags(args.config, flags) if flags else load_run_config(args.config)]
     else:
         missing = [f"--{k}" for k in ("recording", "camera", "output") if k not in flags]
         if missing:
@@ -93,4 +93,7 @@ def _merge_flags(path: Path, flags: dict):
     base = path.parent.resolve()
     data.update({k: str(Path.cwd() / v) if k in ("recording", "camera", "marker", "camera_pose", "output")
                  and not Path(v).is_absolute() else v for k, v in flags.items()})
-    return run_config_from_dict(data, base)
+    try:
+        return run_config_from_dict(data, base)
+    except ConfigError as exc:
+        raise ConfigError(f"{path} with the command-line flags: {exc}") from None
