@@ -180,11 +180,13 @@ class _Sink:
         self.writer, self.reader, self.bar = writer, reader, bar
         self.n0, self.t_before = writer.n_events, writer.t_last_us
         self.reserve = writer.reserve
+        # In place means the reader decodes with the store's own geometry (see _write_source).
+        self.verified = reader.verifies_events
 
     def commit(self, n: int) -> None:
         if self.writer.n_events == self.n0 and self.t_before is not None:
             _check_overlap(self.reader, int(self.writer.reserve()[0][0]), self.t_before)
-        self.writer.commit(n)
+        self.writer.commit(n, verified=self.verified)
         self.bar.update(n)
 
 

@@ -48,6 +48,7 @@ class RawWordReader(EventReader):
     supports_triggers = True
     supports_header = True
     supports_geometry = True
+    verifies_events = True  # every kernel checks time order, the geometry it is given, and p
     encoding: ClassVar[str]
     """Header encoding this reader decodes ('evt3', 'evt2')."""
     label: ClassVar[str]

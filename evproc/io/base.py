@@ -60,6 +60,10 @@ class EventReader(abc.ABC):
     """Whether the format has a key/value header (``% key value`` lines)."""
     supports_geometry: ClassVar[bool] = False
     """Whether the file states the sensor width and height."""
+    verifies_events: ClassVar[bool] = False
+    """Whether the decoder itself refuses (or skips and counts) every event whose t is below the
+    previous event's, whose x/y lie outside ``width`` x ``height``, or whose p is not 0/1, so that
+    what it yields or writes in place needs no second scan (``StoreWriter.commit(verified=True)``)."""
 
     def __init__(self, path: str | Path, settings: ReaderSettings | None = None) -> None:
         self.path = Path(path)

@@ -11,7 +11,10 @@ writer leaves ``complete: false`` and :func:`evproc.store.open_store` refuses th
 
 from __future__ import annotations
 
+import os
 import shutil
+import sys
+import threading
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -31,6 +34,24 @@ MS_US = 1000
 RESERVE_SLACK = 64
 """Events a chunk buffer holds beyond its chunk, so that :meth:`StoreWriter.reserve` always offers
 a decoder room for a whole vector word (what lands past the chunk starts the next one), events."""
+
+
+WRITER_NICE = 2
+"""Niceness each column writer thread adds to its own (Linux, where niceness is per thread). The
+decoding thread that feeds the writers is an ingest's critical path; with it ahead of the four
+writers on two cores, a 255 M-event thesis-like file ingests 5-9 % faster (+5 measured 8 % on
+it, but 7 % slower next to a busy process; +2 is within noise there). See docs/store.md."""
+
+
+def _lower_priority() -> None:
+    """Thread initializer of the writer threads: add WRITER_NICE to this thread's niceness."""
+    if sys.platform != "linux":  # elsewhere PRIO_PROCESS would renice the whole process
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + WRITER_NICE))
+    except OSError:  # a sandbox that forbids it: run at the caller's priority
+        pass
 
 
 def _blosc(settings: StoreSettings, shuffle: str) -> BloscCodec:
@@ -94,7 +115,8 @@ class _Column:
         self.in_flight = in_flight
         self._pending: deque[tuple[Future, np.ndarray]] = deque()
         self._spare: list[np.ndarray] = []
-        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"evproc-store-{name}")
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"evproc-store-{name}",
+                                          initializer=_lower_priority)
         self._direct = _DirectChunks(self.array) if direct and shard_chunks == 1 else None
 
     def append(self, values: np.ndarray) -> None:
@@ -243,16 +265,25 @@ class StoreWriter:
         self._check_open()
         return tuple(c.buffer[c.filled :] for c in (self._t, self._x, self._y, self._p))
 
-    def commit(self, n: int) -> None:
+    def commit(self, n: int, *, verified: bool = False) -> None:
         """Append the first ``n`` events written into the views of :meth:`reserve`, checked as
-        :meth:`append` checks a batch."""
+        :meth:`append` checks a batch.
+
+        ``verified=True`` is for a decoder that has already checked, event by event as it decoded,
+        that t never decreases, that x and y lie inside this store's geometry and that p is 0 or 1
+        (the RAW kernels: ``EventReader.verifies_events``). The writer then checks only the join
+        to the previous batch: the three scans over the batch cost 1.2-1.5 ms per 1 M events on
+        the decoding thread, which is the critical path of an ingest (~12 % of it)."""
         self._check_open()
         if not 0 <= n <= self._t.buffer.size - self._t.filled:
             raise StoreError(f"{self.path}: cannot commit {n} events into the reserved space")
         if n == 0:
             return
         t, x, y, p = (c.buffer[c.filled : c.filled + n] for c in (self._t, self._x, self._y, self._p))
-        self._check(t, x, y, p)
+        if verified:
+            self._check_join(t)
+        else:
+            self._check(t, x, y, p)
         self.t_last_us = int(t[-1])  # read before commit() may hand the buffer to a writer thread
         for column in (self._t, self._x, self._y, self._p):
             column.commit(n)
@@ -263,14 +294,18 @@ class StoreWriter:
         if np.any(t[1:] < t[:-1]):
             bad = int(np.flatnonzero(t[1:] < t[:-1])[0]) + 1
             raise StoreError(f"{self.path}: t decreases inside the appended batch at event {self.n_events + bad}")
-        if self.t_last_us is not None and t[0] < self.t_last_us:
-            raise StoreError(f"{self.path}: appended t={int(t[0])} us precedes the stored t={self.t_last_us} us "
-                             f"(event {self.n_events})")
         if int(x.max()) >= self._width or int(y.max()) >= self._height:
             raise StoreError(f"{self.path}: events outside the {self._width}x{self._height} px sensor "
                              f"in the batch starting at event {self.n_events}")
         if int(p.max()) > 1:
             raise StoreError(f"{self.path}: polarity > 1 in the batch starting at event {self.n_events}")
+        self._check_join(t)
+
+    def _check_join(self, t: np.ndarray) -> None:
+        """Refuse a batch that starts before the stored events end; index it in ms_to_idx."""
+        if self.t_last_us is not None and t[0] < self.t_last_us:
+            raise StoreError(f"{self.path}: appended t={int(t[0])} us precedes the stored t={self.t_last_us} us "
+                             f"(event {self.n_events})")
         if self.t_first_us is None:
             self.t_first_us = int(t[0])
         self._index_ms(t)

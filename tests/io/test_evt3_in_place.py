@@ -20,9 +20,9 @@ def commits(monkeypatch):
     count = [0]
     original = StoreWriter.commit
 
-    def spy(self, n):
+    def spy(self, n, **kw):
         count[0] += 1
-        return original(self, n)
+        return original(self, n, **kw)
 
     monkeypatch.setattr(StoreWriter, "commit", spy)
     return count

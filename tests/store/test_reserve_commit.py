@@ -5,6 +5,8 @@ the buffer's slack, must hold the same values, chunk files and index as one fill
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 import zarr
@@ -79,3 +81,48 @@ def test_commit_is_checked_like_append(tmp_path, rng):
         t[0], x[0], y[0], p[0] = int(events.t[-1]) - 1, 0, 0, 0
         with pytest.raises(StoreError, match="precedes"):
             w.commit(1)
+
+
+def test_verified_commit_checks_the_join_and_indexes_like_commit(tmp_path, rng):
+    # verified=True skips only the scans the decoder has done; the store (values, chunk files,
+    # ms index) is the one a checked commit writes, and a batch starting before the stored end
+    # is still refused.
+    events = make_events(rng, 3_003)
+    kw = dict(chunk_events=1000, ms_index_chunk=64)
+    for name, verified in (("c.zarr", False), ("v.zarr", True)):
+        with _create(tmp_path / name, **kw) as w:
+            i = 0
+            while i < len(events):
+                t, x, y, p = w.reserve()
+                k = min(700, t.size, len(events) - i)
+                t[:k], x[:k], y[:k], p[:k] = events.t[i : i + k], events.x[i : i + k], events.y[i : i + k], events.p[i : i + k]
+                w.commit(k, verified=verified)
+                i += k
+    zc, zv = zarr.open_group(tmp_path / "c.zarr", mode="r"), zarr.open_group(tmp_path / "v.zarr", mode="r")
+    for col in COLUMNS:
+        np.testing.assert_array_equal(zc[col][:], zv[col][:], err_msg=col)
+    assert dict(zc.attrs)["t_last_us"] == dict(zv.attrs)["t_last_us"] == int(events.t[-1])
+    with _create(tmp_path / "j.zarr") as w:
+        w.append(events)
+        t, x, y, p = w.reserve()
+        t[0], x[0], y[0], p[0] = int(events.t[-1]) - 1, 0, 0, 0
+        with pytest.raises(StoreError, match="precedes"):
+            w.commit(1, verified=True)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="per-thread niceness is Linux behaviour")
+def test_writer_threads_run_below_the_decoding_thread(tmp_path):
+    import os
+    import threading
+
+    from evproc.store.writer import WRITER_NICE
+
+    def niceness() -> int:
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    mine = niceness()
+    with _create(tmp_path / "n.zarr") as w:
+        column = w._t
+        theirs = column._thread.submit(niceness).result()
+    assert theirs == min(19, mine + WRITER_NICE) and WRITER_NICE > 0
+    assert niceness() == mine  # the caller's thread is untouched
