@@ -167,6 +167,48 @@ def test_corrupt_streams_error_names_offset(tmp_path, rng):
         assert path.name in str(got.value)
 
 
+def pair_words(rng: np.random.Generator, n: int, width: int = 1280, height: int = 720) -> np.ndarray:
+    """Scattered events as most of a real recording carries them: EVT_ADDR_Y, EVT_ADDR_X pairs
+    (sometimes several X per row), a TIME_LOW every ~20 words, and ~2 % of the coordinates just
+    outside the geometry, so that the row-and-column run in the kernel meets every way out."""
+    words = [0x8000 | 5]
+    low = 0
+    while len(words) < n:
+        r = rng.random()
+        if r < 0.05:
+            low = int(rng.integers(low, 4096))
+            words.append(0x6000 | low)
+        elif r < 0.07:
+            words.append(0x0000 | int(rng.integers(height, 2048)))  # row outside: its X words are out
+        elif r < 0.09:
+            words.append(0x2000 | int(rng.integers(width, 2048)))  # column outside
+        elif r < 0.10:
+            words.append(0x3000 | int(rng.integers(0, width - 12)))  # a vector ends a run too
+            words.append(0x4000 | int(rng.integers(0, 4096)))
+        else:
+            words.append(0x0000 | int(rng.integers(0, height)) | (int(rng.integers(0, 2)) << 11))
+            for _ in range(int(rng.choice([1, 1, 1, 2, 3]))):
+                words.append(0x2000 | int(rng.integers(0, width)) | (int(rng.integers(0, 2)) << 11))
+    return np.array(words[:n], dtype="<u2")
+
+
+def test_row_column_pairs_match_reference_with_coordinates_outside(tmp_path, rng):
+    for trial in range(4):
+        payload = pair_words(rng, 5000).tobytes()
+        path = write_payload(tmp_path / f"p{trial}.raw", payload)
+        want_ev, want_tr, skipped, dropped = ref.decode(payload, 1280, 720, skip=True)
+        assert dropped > 0
+        for chunk_bytes in (9, 64 * 1024):
+            events, triggers, stats = fast(path, chunk_bytes=chunk_bytes, on_corrupt="skip")
+            assert as_tables(events, triggers) == (want_ev, want_tr)
+            assert (stats.skipped_words, stats.skipped_events) == (skipped, dropped)
+        with pytest.raises(ref.Corrupt) as want:
+            ref.decode(payload, 1280, 720)
+        with pytest.raises(DecodeError) as got:
+            fast(path, chunk_bytes=101)
+        assert f"byte offset {len(HEADER) + want.value.byte_offset}" in str(got.value)
+
+
 # -- writer ------------------------------------------------------------------------------------------
 
 
