@@ -47,6 +47,17 @@ def note_skip(counters, pos):
         counters[C_FIRST_SKIP] = pos
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _put_event(ev_t, ev_x, ev_y, ev_p, n, t, x, y, pol):
+    """Write one event at slot ``n`` (inside the geometry, checked by the caller); returns n + 1."""
+    i = np.uint64(n)  # unsigned: no negative-index wraparound select on the stores
+    ev_t[i] = t
+    ev_x[i] = x
+    ev_y[i] = y
+    ev_p[i] = pol
+    return n + 1
+
+
 @njit(cache=True, nogil=True)
 def _put_vector(ev_t, ev_x, ev_y, ev_p, n, t, y, pol, base, mask):
     """Write the events of one vector word whose pixels all lie inside the geometry; returns the new n.
@@ -141,12 +152,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
         elif kind == 0x2:  # EVT_ADDR_X: one event
             x = w & 0x7FF
             if row_ok and x < width:
-                i = np.uint64(n)
-                ev_t[i] = t
-                ev_x[i] = x
-                ev_y[i] = y
-                ev_p[i] = (w >> 11) & 1
-                n += 1
+                n = _put_event(ev_t, ev_x, ev_y, ev_p, n, t, x, y, (w >> 11) & 1)
             elif not (have_time and have_y) or skip:
                 counters[C_DROPPED_EVENTS] += 1
             else:
@@ -168,12 +174,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
                     x = w2 & 0x7FF
                     if x >= width:
                         break
-                    i = np.uint64(n)
-                    ev_t[i] = t
-                    ev_x[i] = x
-                    ev_y[i] = y
-                    ev_p[i] = (w2 >> 11) & 1
-                    n += 1
+                    n = _put_event(ev_t, ev_x, ev_y, ev_p, n, t, x, y, (w2 >> 11) & 1)
                 elif k2 == 0x0:
                     y2 = w2 & 0x7FF
                     if y2 >= height:
