@@ -81,15 +81,31 @@ def load_camera_pose(path: str | Path, *, camera: str | None = None) -> CameraPo
     return CameraPose(GeodeticOrigin(lat, lon, h), _floats(doc, "position_enu_m", 3, path), q)
 
 
-def write_camera_pose(path: str | Path, pose: CameraPose) -> None:
-    """Write ``camera_pose.yaml`` in the contract's layout."""
-    doc = {
-        "format": CAMERA_POSE_FORMAT,
-        "origin": {"lat_deg": pose.origin.lat_deg, "lon_deg": pose.origin.lon_deg, "h_m": pose.origin.h_m},
+def _pose_entry(pose: CameraPose) -> dict:
+    o = pose.origin
+    lat, lon, h = pymap3d.enu2geodetic(*pose.position_enu_m, o.lat_deg, o.lon_deg, o.h_m)
+    return {
         "position_enu_m": [float(v) for v in pose.position_enu_m],
         "q_enu_cam": [float(v) for v in pose.q_enu_cam],
+        "geodetic": {"lat_deg": float(lat), "lon_deg": float(lon), "h_m": float(h)},  # for people; not read
     }
-    Path(path).write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def write_camera_pose(path: str | Path, pose: CameraPose, *, cameras: dict[str, CameraPose] | None = None) -> None:
+    """Write ``camera_pose.yaml`` in the contract's layout: ``pose`` at the top level and, for a
+    rig, every camera under ``cameras`` (:func:`load_camera_pose`'s ``camera`` picks one); each
+    pose also states the camera centre's geodetic position. All poses share ``pose.origin``."""
+    o = pose.origin
+    if any(c.origin != o for c in (cameras or {}).values()):
+        raise GroundTruthError(f"{path}: every camera of camera_pose.yaml must share one ENU origin")
+    doc = {
+        "format": CAMERA_POSE_FORMAT,
+        "origin": {"lat_deg": float(o.lat_deg), "lon_deg": float(o.lon_deg), "h_m": float(o.h_m)},
+        **_pose_entry(pose),
+    }
+    if cameras:
+        doc["cameras"] = {name: _pose_entry(c) for name, c in cameras.items()}
+    Path(path).write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
 
 
 def geodetic_to_enu(track: GeodeticTrack, origin: GeodeticOrigin, *, clock: str = "utc") -> Trajectory:

@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pymap3d
 import yaml
 from scipy.spatial.transform import Rotation
 
 from evproc.gt import tum as gt_tum
-from evproc.gt.geodesy import CAMERA_POSE_FORMAT
+from evproc.gt.geodesy import CameraPose, GeodeticOrigin
+from evproc.gt.geodesy import write_camera_pose as gt_write_camera_pose
 from evproc.gt.trajectory import Trajectory
 from evproc.kernels.camera import Camera
 
@@ -66,24 +66,11 @@ def write_camchain(path: Path, cameras: list[Camera], poses: list[tuple[np.ndarr
     path.write_text(yaml.safe_dump(chain, sort_keys=False, default_flow_style=None))
 
 
-def _pose_entry(R_enu_cam: np.ndarray, p_enu_cam: np.ndarray, origin: tuple[float, float, float]) -> dict:
-    lat, lon, h = pymap3d.enu2geodetic(*p_enu_cam, *origin)
-    return {
-        "position_enu_m": [float(v) for v in p_enu_cam],
-        "q_enu_cam": [float(v) for v in continuous_quats(R_enu_cam[None])[0]],
-        "geodetic": {"lat_deg": float(lat), "lon_deg": float(lon), "h_m": float(h)},
-    }
-
-
 def write_camera_pose(path: Path, poses: list[tuple[np.ndarray, np.ndarray]], origin: tuple[float, float, float]) -> None:
     """camera_pose.yaml: ENU origin, cam0's pose at top level, every camera under ``cameras``."""
-    doc = {
-        "format": CAMERA_POSE_FORMAT,
-        "origin": {"lat_deg": origin[0], "lon_deg": origin[1], "h_m": origin[2]},
-        **_pose_entry(*poses[0], origin),
-        "cameras": {f"cam{i}": _pose_entry(R, p, origin) for i, (R, p) in enumerate(poses)},
-    }
-    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+    o = GeodeticOrigin(*origin)
+    cams = [CameraPose(o, np.asarray(p, float), continuous_quats(R[None])[0]) for R, p in poses]
+    gt_write_camera_pose(path, cams[0], cameras={f"cam{i}": c for i, c in enumerate(cams)})
 
 
 def write_visibility(path: Path, t_s: np.ndarray, visible: list[str]) -> None:

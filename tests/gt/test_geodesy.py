@@ -3,6 +3,7 @@
 import numpy as np
 import pymap3d
 import pytest
+import yaml
 from scipy.spatial.transform import Rotation
 
 from evproc.errors import GroundTruthError
@@ -72,3 +73,25 @@ def test_moving_observer_relative_positions(rng):
     np.testing.assert_allclose(np.linalg.norm(rel0.positions, axis=1), track_distances(obs, tgt), atol=1e-9)
     with pytest.raises(GroundTruthError, match="attitude"):
         relative_positions(tgt, obs)
+
+
+def test_camera_pose_rig_round_trip_and_one_origin(rng, tmp_path):
+    o = _origin(rng)
+    cams = {f"cam{i}": CameraPose(o, rng.normal(0, 10, 3), Rotation.random(random_state=int(rng.integers(1 << 31))).as_quat())
+            for i in range(3)}
+    path = tmp_path / "camera_pose.yaml"
+    write_camera_pose(path, cams["cam0"], cameras=cams)
+    for name, want in cams.items():
+        got = load_camera_pose(path, camera=name)
+        assert got.origin == o
+        np.testing.assert_allclose(got.position_enu_m, want.position_enu_m, atol=0)
+        np.testing.assert_allclose(got.q_enu_cam, want.q_enu_cam, atol=0)
+    np.testing.assert_allclose(load_camera_pose(path).position_enu_m, cams["cam0"].position_enu_m, atol=0)
+    # The geodetic position written beside each pose is the camera centre (informational).
+    doc = yaml.safe_load(path.read_text())
+    lat, lon, h = pymap3d.enu2geodetic(*cams["cam2"].position_enu_m, o.lat_deg, o.lon_deg, o.h_m)
+    np.testing.assert_allclose([doc["cameras"]["cam2"]["geodetic"][k] for k in ("lat_deg", "lon_deg", "h_m")],
+                               [lat, lon, h], rtol=0, atol=1e-9)
+    other = CameraPose(GeodeticOrigin(o.lat_deg + 1, o.lon_deg, o.h_m), np.zeros(3), np.array([0, 0, 0, 1.0]))
+    with pytest.raises(GroundTruthError, match="one ENU origin"):
+        write_camera_pose(path, cams["cam0"], cameras={"cam0": cams["cam0"], "cam1": other})
