@@ -11,7 +11,7 @@ as a whole process, also on a 2-event file, whose cost (start-up: imports, numba
 taken off to give the whole process's rate past start-up. Prints a table and ratios; the
 'CPU s/100M' column (all threads of the process) is the figure that holds under load.
 
-Usage: python bench/ingest.py [--events N] [--no-evlib] [--no-cold] [--repeats R]
+Usage: python bench/ingest.py [--events N] [--no-evlib] [--no-cold] [--repeats R] [--file RAW]
 """
 
 from __future__ import annotations
@@ -285,6 +285,14 @@ def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
     return result
 
 
+def _count_events(path: Path) -> int:
+    """Events in an EVT 3.0 file (one untimed decode in a child process)."""
+    out, _, _, status, _ = run_child([sys.executable, __file__, "--worker", "ours", str(path)])
+    if status:
+        raise SystemExit(f"{path}: cannot decode it as EVT 3.0 (exit {status})")
+    return int(json.loads(out.strip().splitlines()[-1])["events"])
+
+
 def ingest_available() -> bool:
     exe = shutil.which("evproc")
     return bool(exe) and subprocess.run([exe, "ingest", "--help"], capture_output=True).returncode == 0
@@ -297,6 +305,8 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=2, help="warm runs per decoder (best is kept)")
     parser.add_argument("--no-evlib", action="store_true", help="skip evlib (about 2 M events/s: slow)")
     parser.add_argument("--no-cold", action="store_true", help="skip the cold-cache runs")
+    parser.add_argument("--file", type=Path, help="measure this EVT 3.0 file instead of the generated LED one "
+                        "(e.g. `evproc simulate uvdar --raw`'s recording.raw: a thesis-like word mix)")
     parser.add_argument("--worker", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -305,11 +315,15 @@ def main() -> int:
         print(json.dumps(result))
         return 0
     DATA_DIR.mkdir(exist_ok=True)
-    path = DATA_DIR / f"led_evt3_{args.events}_s{args.seed}.raw"
-    if not path.exists():
-        start = time.perf_counter()
-        generate(path, args.events, args.seed, SceneSettings())
-        print(f"generated {path.name} in {time.perf_counter() - start:.1f} s")
+    if args.file is not None:
+        path = args.file.resolve()
+        args.events = _count_events(path)  # the whole-process rows report no count of their own
+    else:
+        path = DATA_DIR / f"led_evt3_{args.events}_s{args.seed}.raw"
+        if not path.exists():
+            start = time.perf_counter()
+            generate(path, args.events, args.seed, SceneSettings())
+            print(f"generated {path.name} in {time.perf_counter() - start:.1f} s")
     size_mib = path.stat().st_size / 2**20
     print(f"file: {path} ({size_mib:.0f} MiB, {args.events / 1e6:.0f} M events, "
           f"{path.stat().st_size / args.events:.2f} B/event), CPUs: {os.cpu_count()}")
@@ -358,6 +372,11 @@ def main() -> int:
                 print(f"`evproc ingest` ({r['cache']}) past start-up: "
                       f"{r['events'] / (r['seconds'] - start_up['seconds']) / 1e6:.1f} M events/s, "
                       f"{(r['cpu_s'] - start_up['cpu_s']) / r['events'] * 1e8:.2f} CPU-s per 100 M events")
+    for r in rows:
+        if "error" not in r and r["events"] != rows[0]["events"]:
+            print(f"{r['name']} ({r['cache']}) decoded {r['events']:,} of the file's {rows[0]['events']:,} events "
+                  "(it stops early, e.g. at an EXT_TRIGGER word, which expelliarmus rejects): its rate covers "
+                  "only that part")
     print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall-clock rates are shared-machine "
           "rates; 'M ev/CPU-s' divides by the process's own CPU time (ingest: all its threads).")
     print("t_last_us differs where a decoder mis-times EVT 3.0: expelliarmus adds 4096 us per TIME_LOW "
