@@ -114,12 +114,23 @@ def test_verified_commit_checks_the_join_and_indexes_like_commit(tmp_path, rng):
 def test_writer_threads_run_below_the_decoding_thread(tmp_path):
     import os
     import threading
+    from concurrent.futures import ThreadPoolExecutor
 
     from evproc.store.writer import WRITER_NICE
 
     def niceness() -> int:
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
+    def may_renice() -> bool:  # a sandbox may forbid it; the writer then runs at the caller's priority
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), min(19, niceness() + 1))
+        except OSError:
+            return False
+        return True
+
+    with ThreadPoolExecutor(1) as probe:
+        if not probe.submit(may_renice).result():
+            pytest.skip("this environment forbids raising a thread's niceness")
     mine = niceness()
     with _create(tmp_path / "n.zarr") as w:
         column = w._t
