@@ -200,7 +200,8 @@ def _blob_frequency(chunk, segment, settings):
     df = 1e6 / (s.bin_us * s.n_bins)
     nb = power.shape[-1]
     # The search band is static: a constant mask, and below a constant slice of bins.
-    band = (np.arange(nb) * df >= s.min_freq_hz) & (np.arange(nb) * df <= s.max_freq_hz)
+    freqs = np.arange(nb) * df
+    band = (freqs >= s.min_freq_hz) & (freqs <= s.max_freq_hz)
     k = jnp.argmax(jnp.where(band, power, -1.0), axis=-1)
     peak = jnp.take_along_axis(power, k[:, None], -1)[:, 0]
     left = jnp.take_along_axis(power, jnp.maximum(k - 1, 0)[:, None], -1)[:, 0]

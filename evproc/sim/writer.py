@@ -9,8 +9,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from evproc.gt import tum as gt_tum
-from evproc.gt.geodesy import CameraPose, GeodeticOrigin
-from evproc.gt.geodesy import write_camera_pose as gt_write_camera_pose
+from evproc.gt.geodesy import CameraPose, GeodeticOrigin, write_camera_pose as gt_write_camera_pose
 from evproc.gt.trajectory import Trajectory
 from evproc.kernels.camera import Camera
 

@@ -153,13 +153,15 @@ class EventStore:
         self._t_cache = (cache[-1:] if cache else ()) + ((ci, values),)
         return values
 
-    def _t_between(self, lo: int, hi: int) -> np.ndarray:
-        """t of events [lo, hi); a view of a cached chunk when it lies in one, else a new array
-        that takes whatever the cache holds of its first and last chunk and decodes the rest."""
+    def _t_between(self, lo: int, hi: int, *, copy: bool = False) -> np.ndarray:
+        """t of events [lo, hi); a view of a cached chunk when it lies in one (a copy of it with
+        ``copy``), else a new array that takes whatever the cache holds of its first and last
+        chunk and decodes the rest."""
         c = self.chunk_events
         first, last = lo // c, (hi - 1) // c
         if first == last:
-            return self._t_chunk(first)[lo - first * c : hi - first * c]
+            view = self._t_chunk(first)[lo - first * c : hi - first * c]
+            return view.copy() if copy else view
         cached = dict(self._t_cache)
         if first not in cached and last not in cached:
             return self._ev["t"][lo:hi]
@@ -212,9 +214,7 @@ class EventStore:
         if i1 <= i0:
             return Events.empty()
         # The lookups left t's end chunks decoded in the cache: reuse them instead of decoding again.
-        t = self._t_between(i0, i1)
-        if i0 // self.chunk_events == (i1 - 1) // self.chunk_events:
-            t = t.copy()  # a view of the cached chunk
+        t = self._t_between(i0, i1, copy=True)  # never a view of the cache
         return Events(t, *(self._ev[c][i0:i1] for c in _COLUMNS[1:]))
 
     def triggers(self) -> Triggers:
