@@ -19,6 +19,7 @@ from evproc.errors import EvaluationError, GroundTruthError
 from evproc.eval import stats as st
 from evproc.eval.align import Alignment, umeyama
 from evproc.eval.names import ALIGN_MODES, GT_FORMATS, XCORR_SIGNALS
+from evproc.eval.offset import OffsetCheckSettings, refine_offset
 from evproc.eval.poses import Poses, read_poses
 from evproc.eval.stats import StatsSettings
 from evproc.eval.visibility import read_visibility
@@ -56,6 +57,8 @@ class EvalSettings:
     """NMEA parsing (fix qualities kept)."""
     xcorr: XcorrSettings = field(default_factory=XcorrSettings)
     """Cross-correlation clock-offset search."""
+    offset_check: OffsetCheckSettings = field(default_factory=OffsetCheckSettings)
+    """3-D residual refinement of an estimated clock offset and the thresholds that refuse it."""
     stats: StatsSettings = field(default_factory=StatsSettings)
     """Statistics thresholds and bins."""
 
@@ -143,7 +146,7 @@ def _relative_gt(target, observer, camera_pose: Path | None, T_body_cam: np.ndar
 
 
 def _offset(clock_offset, t_s: np.ndarray, positions: np.ndarray, gt: Trajectory, store: Path | None,
-            settings: EvalSettings) -> OffsetEstimate:
+            settings: EvalSettings, *, align: str, range_only: bool) -> OffsetEstimate:
     if isinstance(clock_offset, (int, float)) and not isinstance(clock_offset, bool):
         return OffsetEstimate(float(clock_offset), "given")
     if clock_offset not in ("estimate", "auto", "pps"):
@@ -156,6 +159,9 @@ def _offset(clock_offset, t_s: np.ndarray, positions: np.ndarray, gt: Trajectory
     else:
         raise EvaluationError(f"EvalSettings.xcorr_signal {settings.xcorr_signal!r} is not one of {XCORR_SIGNALS}")
     est = estimate_offset_xcorr(t_c, v_c, t_g, v_g, name=settings.xcorr_signal, settings=settings.xcorr)
+    # The scalar signal's peak can be sharp and wrong (sideways motion); the full 3-D residual decides.
+    est = refine_offset(est, t_s=t_s, positions=positions, gt=gt, align=align, range_only=range_only,
+                        max_gap_s=settings.max_gap_s, settings=settings.offset_check)
     if clock_offset != "pps":
         return est
     if store is None:
@@ -207,7 +213,7 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
     else:
         gt_cam, gt_clock = _gt_in_camera(raw_gt, cam_pose, camera)
     offset = _offset(clock_offset, p.t_s[keep], p.positions[keep], gt_cam, None if store is None else Path(store),
-                     settings)
+                     settings, align=align, range_only=range_only)
     gt_on_cam = gt_cam.shifted(-offset.offset_s, clock="camera")
     interp = interpolate(gt_on_cam, p.t_s, max_gap_s=settings.max_gap_s)
     m = interp.valid & keep
@@ -231,7 +237,10 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
                    "outside_gt": interp.n_outside, "in_gt_gap": interp.n_in_gap},
         "clock_offset": {"offset_s": offset.offset_s, "method": offset.method, "description": offset.describe(),
                          "peak_corr": offset.peak_corr, "sharpness": offset.sharpness,
-                         "residual_std_s": offset.residual_std_s, "drift_ppm": offset.drift_ppm},
+                         "residual_std_s": offset.residual_std_s, "drift_ppm": offset.drift_ppm,
+                         "refined": offset.refined, "sigma_s": offset.sigma_s, "fit_corr": offset.fit_corr,
+                         "contrast": offset.contrast, "residual_rms_m": offset.residual_rms_m,
+                         "xcorr_offset_s": offset.coarse_offset_s},
         "alignment": {"mode": align, "rotation": alignment.rotation.tolist(),
                       "translation_m": alignment.translation.tolist(), "scale": alignment.scale},
         "ate_m": st.error_stats(errors),

@@ -93,6 +93,10 @@ def _rate(v: float) -> str:
     return "-" if v != v else f"{v:.3f}"
 
 
+def _sigma(v: float) -> str:
+    return "" if v != v else f" +- {v * 1e3:.2f} ms"
+
+
 def summary_lines(result) -> list[str]:
     """A short plain-text table of a flight or dataset result."""
     from evproc.eval.dataset import DatasetResult, flight_row
@@ -104,7 +108,7 @@ def summary_lines(result) -> list[str]:
         lines.append(f"{r['name'][:16]:<16} {r['n']:>6d} {r['ate_rmse_m']:>9.4f} {r['ate_mean_m']:>8.4f} "
                      f"{r['ate_median_m']:>8.4f} {r['ate_max_m']:>8.4f} {r['range_mae_m']:>9.4f} "
                      f"{r['range_relative_pct']:>6.2f} {_rate(r['detection_rate']):>6}  "
-                     f"{r['clock_offset_s']:.4f} s ({r['clock_method']})")
+                     f"{r['clock_offset_s']:.4f} s{_sigma(r['clock_sigma_s'])} ({r['clock_method']})")
     if isinstance(result, DatasetResult):
         p = result.pooled
         lines.append(f"{'POOLED':<16} {p['ate_m']['n']:>6d} {p['ate_m']['rmse']:>9.4f} {p['ate_m']['mean']:>8.4f} "

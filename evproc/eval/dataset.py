@@ -125,7 +125,8 @@ def flight_row(r: EvalResult) -> dict:
             "ate_median_m": m["ate_m"]["median"], "ate_max_m": m["ate_m"]["max"], "range_mae_m": m["range"]["mae_m"],
             "range_relative_pct": m["range"]["relative_mean_pct"],
             "detection_rate": m.get("detection", {}).get("rate", float("nan")),
-            "clock_offset_s": m["clock_offset"]["offset_s"], "clock_method": m["clock_offset"]["method"]}
+            "clock_offset_s": m["clock_offset"]["offset_s"], "clock_method": m["clock_offset"]["method"],
+            "clock_sigma_s": m["clock_offset"].get("sigma_s", float("nan"))}
 
 
 def evaluate_dataset(*, manifest: str | Path | None = None, flights: list[dict] | None = None,

@@ -53,6 +53,18 @@ class OffsetEstimate:
     """xcorr: lags searched, s (for the report's figure)."""
     corr: np.ndarray | None = None
     """xcorr: correlation at each lag (NaN where the overlap was too small)."""
+    refined: str = ""
+    """'3d-residual' when the offset was refined on the full 3-D residual (evproc.eval.offset), else ''."""
+    sigma_s: float = float("nan")
+    """Refined: 1-sigma uncertainty of the offset from the residual's curvature, s."""
+    fit_corr: float = float("nan")
+    """Refined: r_3d, the 3-D fit's correlation with the ground truth (1 = perfect)."""
+    contrast: float = float("nan")
+    """Refined: residual of the best other local minimum over the best's (inf if none)."""
+    residual_rms_m: float = float("nan")
+    """Refined: RMS pose error at the refined offset (after the evaluation's alignment), m."""
+    coarse_offset_s: float = float("nan")
+    """Refined: the cross-correlation's own offset, s."""
 
     def describe(self) -> str:
         if self.method == "pps":
@@ -60,6 +72,10 @@ class OffsetEstimate:
                     f"(jitter {self.residual_std_s * 1e6:.1f} us, drift {self.drift_ppm:.2f} ppm)")
         if self.method == "given":
             return f"offset {self.offset_s:.6f} s (given)"
+        if self.refined:
+            return (f"offset {self.offset_s:.4f} +- {self.sigma_s * 1e3:.2f} ms by {self.method} + {self.refined} "
+                    f"(xcorr {self.coarse_offset_s:.4f} s, peak r={self.peak_corr:.3f}; 3-D fit r={self.fit_corr:.3f}, "
+                    f"residual {self.residual_rms_m:.3f} m, contrast {self.contrast:.2f}, {self.n_samples} poses)")
         return (f"offset {self.offset_s:.4f} s by {self.method} (peak r={self.peak_corr:.3f}, "
                 f"sharpness {self.sharpness:.3f}, {self.n_samples} samples)")
 

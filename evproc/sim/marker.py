@@ -18,6 +18,8 @@ from evproc.errors import ConfigError
 from evproc.yamlsafe import load_yaml
 
 MARKER_FORMAT = "evproc-marker/1"
+MIN_LED_SEPARATION_M = 1e-3
+"""LED groups of one marker closer than this are refused as one position, m."""
 MarkerType = Literal["leds", "ring"]
 
 
@@ -141,6 +143,13 @@ class Marker:
             ids = [led.id for led in self.leds]
             if len(set(ids)) != len(ids):
                 raise ConfigError(f"marker LED ids must be unique, got {ids}")
+            # Two LEDs at one point make P3P/PnP degenerate and their identities interchangeable.
+            pos = np.array([led.position_m for led in self.leds])
+            dist = np.where(np.eye(len(pos), dtype=bool), np.inf, np.linalg.norm(pos[:, None] - pos[None, :], axis=-1))
+            i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+            if dist[i, j] < MIN_LED_SEPARATION_M:
+                raise ConfigError(f"marker LEDs {ids[min(i, j)]} and {ids[max(i, j)]} are at one position "
+                                  f"({dist[i, j] * 1e3:.2f} mm apart, at least {MIN_LED_SEPARATION_M * 1e3:g} mm needed)")
         elif self.type == "ring":
             if self.ring is None:
                 raise ConfigError("marker of type 'ring' needs a 'ring' section")
