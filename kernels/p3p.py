@@ -293,10 +293,7 @@ def solve(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     return R.reshape(*batch, 4, 3, 3), t.reshape(*batch, 4, 3), good.reshape(*batch, 4)
 
 
-# The fused solver needs no special XLA options (the earlier emitter switch is obsolete); callers that
-# inline ``solve`` into their own jit may keep passing this (empty) dict.
-COMPILER_OPTIONS: dict = {}
-_p3p = jax.jit(solve, compiler_options=COMPILER_OPTIONS)
+_p3p = jax.jit(solve)
 
 
 def p3p(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
@@ -312,5 +309,5 @@ def p3p(bearings: Array, points_w: Array) -> tuple[Array, Array, Array]:
     dt = dt if jnp.issubdtype(dt, jnp.floating) else jnp.float64
     bearings, points_w = bearings.astype(dt), points_w.astype(dt)
     if isinstance(bearings, jax.core.Tracer) or isinstance(points_w, jax.core.Tracer):
-        return solve(bearings, points_w)  # inside a caller's jit (compiler options are the caller's)
+        return solve(bearings, points_w)  # inside a caller's jit
     return _p3p(bearings, points_w)

@@ -25,7 +25,6 @@ import jax.numpy as jnp
 from jax import Array
 
 from . import so3
-from .p3p import COMPILER_OPTIONS
 from .p3p import solve as p3p_solve
 
 LOSSES = ("l2", "huber", "cauchy")
@@ -152,7 +151,7 @@ def refine_one(R, t, X, b, w_mask, settings: PnpSettings):
     return R, t, rms, cov
 
 
-@partial(jax.jit, static_argnames=("settings",), compiler_options=COMPILER_OPTIONS)
+@partial(jax.jit, static_argnames=("settings",))
 def _pnp(bearings: Array, points_w: Array, mask: Array, settings: PnpSettings) -> PnpResult:
     batch = bearings.shape[:-2]
     b = bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True)
