@@ -8,6 +8,7 @@ the ground truth to pose times (no extrapolation, no bridging of gaps); optional
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -22,6 +23,7 @@ from evproc.eval.names import ALIGN_MODES, GT_FORMATS, XCORR_SIGNALS
 from evproc.eval.poses import Poses, read_poses
 from evproc.eval.stats import StatsSettings
 from evproc.eval.visibility import read_visibility
+from evproc.gt.detect import guess_gt_format as detect_format
 from evproc.gt.euroc import read_euroc
 from evproc.gt.geodesy import (GeodeticOrigin, enu_to_camera, geodetic_to_enu, load_camera_pose, relative_positions,
                                track_distances)
@@ -42,6 +44,8 @@ class EvalSettings:
 
     max_gap_s: float = 0.5
     """Ground truth is not interpolated across gaps longer than this, s."""
+    sample_match_s: float = 1e-6
+    """A pose this close to a ground-truth sample takes that sample as it is, whatever the gaps around it, s."""
     exclude_flagged: bool = True
     """Drop poses flagged as gated outliers (flags bit 0) before matching."""
     min_visible_leds: int = 1
@@ -53,7 +57,7 @@ class EvalSettings:
     speed_span_s: float = 0.5
     """Displacement span of the 'speed' signal, s (longer averages more pose noise)."""
     nmea: NmeaSettings = field(default_factory=NmeaSettings)
-    """NMEA parsing (fix qualities kept)."""
+    """NMEA parsing (fix qualities kept, date of logs without RMC/ZDA)."""
     xcorr: XcorrSettings = field(default_factory=XcorrSettings)
     """Cross-correlation clock-offset search."""
     stats: StatsSettings = field(default_factory=StatsSettings)
@@ -82,25 +86,61 @@ class EvalResult:
     """Alignment applied to the estimate."""
     metrics: dict
     """Everything written to metrics.json."""
+    gt_path_t_s: np.ndarray | None = None
+    """Times of every ground-truth sample in the evaluated span, s, camera clock (for the report's figures)."""
+    gt_path: np.ndarray | None = None
+    """Those samples' positions, m, camera frame, with the estimate's alignment undone nowhere (GT as is)."""
 
 
 def _load_ground_truth(path: Path, gt_format: str, settings: EvalSettings, topic: str | None):
+    """The ground truth and its notes (JSON-able counts, and ``lines``: what a reader should know)."""
     if gt_format == "nmea":
         track, nstats = read_nmea(path, settings.nmea)
-        return track, {"parser": nstats.summary(), "checksum_errors": nstats.checksum_errors,
-                       "no_fix": nstats.no_fix, "other_quality": nstats.other_quality,
-                       "kept": nstats.kept, "quality_counts": {str(k): v for k, v in nstats.quality_counts.items()}}
+        return track, {"parser": nstats.summary(), "lines": [f"NMEA: {nstats.summary()}"],
+                       "fates": nstats.fates(), "sentences": nstats.sentences,
+                       "skipped_bytes": nstats.skipped_bytes, "qualities_kept": list(nstats.qualities_kept),
+                       "date_source": nstats.date_source, "checksum_errors": nstats.checksum_errors,
+                       "no_fix": nstats.no_fix, "other_quality": nstats.other_quality, "kept": nstats.kept,
+                       "quality_counts": {str(k): v for k, v in nstats.quality_counts.items()}}
     if gt_format == "csv":
-        return read_gnss_csv(path, qualities=settings.nmea.qualities), {}
-    if gt_format == "bag":
+        gt = read_gnss_csv(path, qualities=settings.nmea.qualities)
+    elif gt_format == "bag":
         from evproc.gt.rosbag import read_bag  # rosbags is only needed for bags
 
-        return read_bag(path, topic=topic), {}
-    if gt_format == "tum":
-        return read_tum(path), {}
-    if gt_format == "euroc":
-        return read_euroc(path), {}
-    raise EvaluationError(f"gt_format {gt_format!r} is not one of {', '.join(GT_FORMATS)}")
+        gt = read_bag(path, topic=topic)
+    elif gt_format == "tum":
+        gt = read_tum(path)
+    elif gt_format == "euroc":
+        gt = read_euroc(path)
+    else:
+        raise EvaluationError(f"gt_format {gt_format!r} is not one of {', '.join(GT_FORMATS)}")
+    repeated = getattr(gt, "repeated_times", 0)
+    lines = [f"ground truth: {repeated} rows repeat the time of the row before; the first of each is kept"
+             ] if repeated else []
+    return gt, {"repeated_times": repeated, "lines": lines}
+
+
+def _at_samples(gt: Trajectory, t_q: np.ndarray, tol_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the ground-truth sample nearest each query ``(M,)`` and whether it lies within ``tol_s``."""
+    j = np.clip(np.searchsorted(gt.t_s, t_q), 1, max(len(gt) - 1, 1))
+    left = np.abs(t_q - gt.t_s[j - 1]) <= np.abs(gt.t_s[np.minimum(j, len(gt) - 1)] - t_q)
+    idx = np.where(left, j - 1, np.minimum(j, len(gt) - 1))
+    return idx, np.abs(gt.t_s[idx] - t_q) <= tol_s
+
+
+def _match(gt: Trajectory, t_q: np.ndarray, settings: EvalSettings):
+    """Ground truth at pose times: a pose at a sample takes it; others are interpolated (no gap bridged).
+
+    Returns positions ``(M, 3)``, quaternions ``(M, 4)`` or None, valid ``(M,)``, and the outside/gap counts.
+    """
+    interp = interpolate(gt, t_q, max_gap_s=settings.max_gap_s)
+    idx, hit = _at_samples(gt, t_q, settings.sample_match_s)
+    pos = np.where(hit[:, None], gt.positions[idx], interp.positions)
+    quat = None if interp.quaternions is None else np.where(hit[:, None], gt.quaternions[idx], interp.quaternions)
+    newly = hit & ~interp.valid
+    outside = (t_q < gt.t_s[0]) | (t_q > gt.t_s[-1])
+    return (pos, quat, interp.valid | hit, interp.n_outside - int(np.count_nonzero(newly & outside)),
+            interp.n_in_gap - int(np.count_nonzero(newly & ~outside)))
 
 
 def _gt_in_camera(gt, camera_pose: Path | None, camera: str | None) -> tuple[Trajectory, str]:
@@ -175,7 +215,7 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
              align: AlignMode = "none", visibility: str | Path | None = None, store: str | Path | None = None,
              gt_topic: str | None = None, camera: str | None = None, observer: str | Path | None = None,
              observer_format: GtFormat | None = None, observer_topic: str | None = None,
-             T_body_cam: np.ndarray | None = None, name: str | None = None,
+             T_body_cam: np.ndarray | None = None, name: str | None = None, date: str | None = None,
              settings: EvalSettings | None = None) -> EvalResult:
     """Evaluate one flight; see the module docstring for the steps.
 
@@ -183,8 +223,16 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
     ground truth is taken relative to it: full camera-frame positions when the observer's
     attitude is known (``T_body_cam`` the camera mount), otherwise range only, where each
     estimate is compared with the GNSS distance along its own bearing (error = range error).
+    ``date`` ('YYYY-MM-DD') dates an NMEA log that has no RMC or ZDA sentence.
+
+    Association: the ground truth is interpolated at each pose time (linear, slerp) and never
+    across a gap longer than ``max_gap_s``; a pose within ``sample_match_s`` of a sample takes it
+    as is. evo pairs nearest stamps instead; event-camera poses fall between ground-truth
+    samples, where a nearest stamp would add up to half a sample period of motion to the error.
     """
     settings = settings or EvalSettings()
+    if date is not None:
+        settings = dataclasses.replace(settings, nmea=dataclasses.replace(settings.nmea, date=date))
     if align not in ALIGN_MODES:
         raise EvaluationError(f"align {align!r} is not one of {', '.join(ALIGN_MODES)}")
     poses_path, gt_path = Path(poses), Path(ground_truth)
@@ -209,12 +257,15 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
     offset = _offset(clock_offset, p.t_s[keep], p.positions[keep], gt_cam, None if store is None else Path(store),
                      settings)
     gt_on_cam = gt_cam.shifted(-offset.offset_s, clock="camera")
-    interp = interpolate(gt_on_cam, p.t_s, max_gap_s=settings.max_gap_s)
-    m = interp.valid & keep
+    gt_at, q_at, valid, n_outside, n_in_gap = _match(gt_on_cam, p.t_s, settings)
+    m = valid & keep
     if m.sum() < 3:
+        spacing = float(np.median(np.diff(gt_on_cam.t_s)))
+        hint = (f"; the ground truth is sampled every {spacing:.3g} s, more than max_gap_s {settings.max_gap_s:g} s "
+                "(raise --max-gap-s)" if spacing > settings.max_gap_s else "")
         raise EvaluationError(f"{poses_path}: only {int(m.sum())} poses overlap the ground truth in time "
-                              f"(offset {offset.offset_s:.3f} s); check clock_offset and the files")
-    est_raw, gt_pos = p.positions[m], interp.positions[m]
+                              f"(offset {offset.offset_s:.3f} s{hint}); check clock_offset and the files")
+    est_raw, gt_pos = p.positions[m], gt_at[m]
     if range_only:
         gt_pos = est_raw / np.linalg.norm(est_raw, axis=1, keepdims=True) * gt_pos[:, 2:3]
     alignment = Alignment.identity() if align == "none" else umeyama(est_raw, gt_pos, with_scale=align == "sim3")
@@ -226,9 +277,14 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
         "name": name or poses_path.parent.name or poses_path.stem,
         "poses": str(poses_path), "ground_truth": str(gt_path), "gt_format": gt_format, "gt_clock": gt_clock,
         "gt_notes": gt_notes, "mode": "range-only" if range_only else "position",
+        "notes": gt_notes["lines"] + ([f"poses: {p.repeated_times} rows repeat the time of the row before; the "
+                                       "first of each is kept"] if p.repeated_times else []),
+        "association": (f"ground truth interpolated at pose times (linear, slerp), no gap over "
+                        f"{settings.max_gap_s:g} s bridged; a pose within {settings.sample_match_s:g} s of a "
+                        "sample takes it"),
         "counts": {"poses": n_total, "flagged_excluded": int(flagged.sum()),
                    "non_finite_excluded": int((~finite & ~flagged).sum()), "matched": int(m.sum()),
-                   "outside_gt": interp.n_outside, "in_gt_gap": interp.n_in_gap},
+                   "outside_gt": n_outside, "in_gt_gap": n_in_gap, "repeated_pose_times": p.repeated_times},
         "clock_offset": {"offset_s": offset.offset_s, "method": offset.method, "description": offset.describe(),
                          "peak_corr": offset.peak_corr, "sharpness": offset.sharpness,
                          "residual_std_s": offset.residual_std_s, "drift_ppm": offset.drift_ppm},
@@ -242,10 +298,13 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
         "range": st.range_stats(est, gt_pos),
         "error_vs_range": st.error_vs_range(errors, ranges, bin_m=s.range_bin_m, min_count=s.min_bin_count),
     }
-    metrics["attitude_deg"] = None if range_only else _attitude(p, interp.quaternions, m, alignment)
+    metrics["attitude_deg"] = None if range_only else _attitude(p, q_at, m, alignment)
     if visibility is not None:
         metrics["detection"] = _detection(p, Path(visibility), settings)
-    return EvalResult(metrics["name"], p.t_s[m], est, gt_pos, errors, ranges, offset, alignment, metrics)
+    t_m = p.t_s[m]
+    span = (gt_on_cam.t_s >= t_m[0]) & (gt_on_cam.t_s <= t_m[-1])
+    path_t, path = (None, None) if range_only else (gt_on_cam.t_s[span], gt_on_cam.positions[span])
+    return EvalResult(metrics["name"], t_m, est, gt_pos, errors, ranges, offset, alignment, metrics, path_t, path)
 
 
 def _attitude(p: Poses, q_gt: np.ndarray | None, m: np.ndarray, alignment: Alignment) -> dict | None:
@@ -291,20 +350,5 @@ def load_trajectory(path: str | Path, gt_format: GtFormat) -> Trajectory | Geode
 
 
 def guess_gt_format(path: str | Path) -> GtFormat:
-    """Ground-truth format from the file's content (NMEA '$', EuRoC '#timestamp', bags) or its name."""
-    path = Path(path)
-    if path.is_dir() or path.suffix in (".bag", ".mcap", ".db3"):
-        return "bag"
-    with open(path, "rb") as fh:
-        head = fh.read(4096).lstrip()
-    if head.startswith(b"$"):
-        return "nmea"
-    if head.startswith(b"#timestamp") or head.startswith(b"#time"):
-        return "euroc"
-    first = head.split(b"\n", 1)[0]
-    if b"," in first and any(c.isalpha() for c in first.decode("ascii", "replace")):
-        return "csv"
-    if len(first.replace(b",", b" ").split()) == 8:
-        return "tum"
-    raise GroundTruthError(f"{path}: cannot tell the ground-truth format; pass gt_format "
-                           f"({', '.join(GT_FORMATS)})")
+    """Ground-truth format from the file's content (:func:`evproc.gt.detect.guess_gt_format`)."""
+    return detect_format(path)

@@ -43,6 +43,8 @@ def _settings(args: argparse.Namespace):
         s = dataclasses.replace(s, max_gap_s=args.max_gap_s)
     if args.xcorr_signal is not None:
         s = dataclasses.replace(s, xcorr_signal=args.xcorr_signal)
+    if args.date is not None:
+        s = dataclasses.replace(s, nmea=dataclasses.replace(s.nmea, date=args.date))
     return s
 
 
@@ -63,7 +65,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--align", choices=ALIGN_MODES, default="none", help="Umeyama alignment before errors")
     parser.add_argument("--camera", help="camera entry of camera_pose.yaml's 'cameras' (stereo: cam1)")
     parser.add_argument("--gnss-quality", type=_qualities, metavar="Q[,Q...]",
-                        help="GGA fix qualities kept (default: 4 = RTK fixed)")
+                        help="GGA fix qualities kept (default: the best present, 4 = RTK fixed when any)")
+    parser.add_argument("--date", metavar="YYYY-MM-DD",
+                        help="UTC date of the first fix, for NMEA logs without RMC or ZDA sentences")
     parser.add_argument("--max-gap-s", type=float, metavar="S",
                         help="do not interpolate ground truth across gaps longer than S seconds")
     parser.add_argument("--xcorr-signal", choices=XCORR_SIGNALS,

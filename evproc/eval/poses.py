@@ -35,6 +35,8 @@ class Poses:
     """Window ends, s, camera clock (parquet only)."""
     flags: np.ndarray
     """uint32 flags (bit 0 gated outlier, bit 1 smoothed, bit 2 ambiguous)."""
+    repeated_times: int = 0
+    """TUM rows dropped because they repeated the time of the row before (the first is kept)."""
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -60,7 +62,7 @@ def read_poses(path: str | Path) -> Poses:
         q = tr.quaternions.copy()
         q[np.all(q == np.array([0.0, 0.0, 0.0, 1.0]), axis=1)] = np.nan
         return Poses(tr.t_s, tr.positions, q if np.isfinite(q).any() else None, None, None, None, None,
-                     np.zeros(len(tr), np.uint32))
+                     np.zeros(len(tr), np.uint32), tr.repeated_times)
     table = pq.read_table(path)
     missing = [c for c in REQUIRED if c not in table.column_names]
     if missing:

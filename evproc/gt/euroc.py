@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from evproc.errors import GroundTruthError
+from evproc.gt.textrows import first_of_repeats, numeric, read_rows
 from evproc.gt.trajectory import Trajectory
 
 HEADER = ("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],"
@@ -19,20 +20,31 @@ HEADER = ("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],"
 
 
 def read_euroc(path: str | Path, *, frame: str = "mocap", clock: str = "") -> Trajectory:
-    """Read the first eight columns of a EuRoC CSV; times become seconds."""
+    """Read the pose columns of a EuRoC CSV (8: position and attitude; 4, Leica: position only); times become s.
+
+    Repeated times keep their first row (counted in ``Trajectory.repeated_times``); a decreasing
+    time is an error naming its line.
+    """
     path = Path(path)
-    try:
-        # Nanosecond stamps exceed float64's 53-bit mantissa; read them as integers.
-        t_ns = np.loadtxt(path, delimiter=",", comments="#", usecols=0, dtype=np.int64, ndmin=1)
-        vals = np.loadtxt(path, delimiter=",", comments="#", usecols=range(1, 8), dtype=np.float64, ndmin=2)
-    except ValueError as exc:
-        raise GroundTruthError(f"{path}: not a EuRoC CSV ({str(exc).splitlines()[0]})") from None
-    if t_ns.size == 0:
+    rows = read_rows(path)
+    if not rows.fields:
         raise GroundTruthError(f"{path}: EuRoC CSV has no rows")
+    n_cols = min(len(f) for f in rows.fields)
+    with_q = n_cols >= 8
+    vals = numeric(rows, path, "EuRoC", range(1, 8 if with_q else 4), min_columns=8 if with_q else 4)
+    stamps = [f[0] for f in rows.fields]
+    bad = next((i for i, v in enumerate(stamps) if not v.isdigit()), None)
+    if bad is not None:
+        raise GroundTruthError(f"{path}: line {rows.line_no[bad]}: timestamp {stamps[bad][:24]!r} is not "
+                               "integer nanoseconds")
+    # Nanosecond stamps exceed float64's 53-bit mantissa; read them as integers.
+    t_ns = np.array(stamps).astype(np.int64)
+    keep, repeated = first_of_repeats(t_ns, rows.line_no, path)  # on the integers: exact
+    t_ns, vals = t_ns[keep], vals[keep]
     t_s = (t_ns // 1_000_000_000).astype(np.float64) + (t_ns % 1_000_000_000).astype(np.float64) * 1e-9
-    q_xyzw = vals[:, [4, 5, 6, 3]]
+    q_xyzw = vals[:, [4, 5, 6, 3]] if with_q else None
     try:
-        return Trajectory(t_s, vals[:, 0:3], q_xyzw, frame=frame, clock=clock)
+        return Trajectory(t_s, vals[:, 0:3], q_xyzw, frame=frame, clock=clock, repeated_times=repeated)
     except GroundTruthError as exc:
         raise GroundTruthError(f"{path}: {exc}") from None
 

@@ -21,7 +21,7 @@ def _check_times(t_s: np.ndarray, what: str) -> None:
         raise GroundTruthError(f"{what}: t_s holds non-finite times")
     if t_s.size > 1 and np.any(np.diff(t_s) <= 0):
         i = int(np.flatnonzero(np.diff(t_s) <= 0)[0])
-        raise GroundTruthError(f"{what}: times not strictly increasing at index {i + 1} (t={t_s[i + 1]!r} s)")
+        raise GroundTruthError(f"{what}: times not strictly increasing at index {i + 1} (t={float(t_s[i + 1])!r} s)")
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,8 @@ class Trajectory:
     """Name of the frame the positions are in, e.g. 'enu', 'camera', 'mocap'."""
     clock: str = ""
     """Name of the clock of ``t_s``, e.g. 'camera', 'utc'."""
+    repeated_times: int = 0
+    """Rows the reader dropped because they repeated the time of the row before (the first is kept)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t_s", np.ascontiguousarray(self.t_s, dtype=np.float64))
@@ -71,7 +73,7 @@ class Trajectory:
 
     def shifted(self, dt_s: float, clock: str) -> "Trajectory":
         """The same samples with ``dt_s`` added to every time, now on ``clock``."""
-        return Trajectory(self.t_s + dt_s, self.positions, self.quaternions, self.frame, clock)
+        return Trajectory(self.t_s + dt_s, self.positions, self.quaternions, self.frame, clock, self.repeated_times)
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,8 @@ class GeodeticTrack:
     """float64 height above the WGS84 ellipsoid, m."""
     quality: np.ndarray
     """int16 fix quality (GGA field 6: 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK float; -1 unknown)."""
+    repeated_times: int = 0
+    """Fixes the reader dropped because they repeated the time of the fix before (the first is kept)."""
 
     def __post_init__(self) -> None:
         for name in ("t_s", "lat_deg", "lon_deg", "h_m"):

@@ -12,22 +12,30 @@ from pathlib import Path
 import numpy as np
 
 from evproc.errors import GroundTruthError
+from evproc.gt.textrows import first_of_repeats, numeric, read_rows
 from evproc.gt.trajectory import Trajectory
 
 
 def read_tum(path: str | Path, *, frame: str = "", clock: str = "") -> Trajectory:
-    """Read a TUM file; identity-quaternion-free files are kept as read (quaternions always present)."""
+    """Read a TUM file (blank and '#' lines skipped anywhere; columns split at spaces or commas).
+
+    Rows repeating the time of the row before are dropped, the first kept, and counted in
+    ``Trajectory.repeated_times`` (as evo reads them); a decreasing time is an error naming its line.
+    """
     path = Path(path)
-    try:
-        data = np.loadtxt(path, comments="#", dtype=np.float64, ndmin=2)
-    except ValueError as exc:
-        raise GroundTruthError(f"{path}: not a TUM trajectory ({str(exc).splitlines()[0]})") from None
-    if data.size == 0:
+    rows = read_rows(path)
+    if not rows.fields:
         raise GroundTruthError(f"{path}: TUM trajectory has no poses")
-    if data.shape[1] != 8:
-        raise GroundTruthError(f"{path}: TUM lines have {data.shape[1]} columns, expected 8 (t x y z qx qy qz qw)")
+    counts = {len(f) for f in rows.fields}
+    if counts != {8}:
+        i = next(i for i, f in enumerate(rows.fields) if len(f) != 8)
+        raise GroundTruthError(f"{path}: line {rows.line_no[i]}: {len(rows.fields[i])} columns, "
+                               "expected 8 (t x y z qx qy qz qw)")
+    data = numeric(rows, path, "TUM", range(8), min_columns=8)
+    keep, repeated = first_of_repeats(data[:, 0], rows.line_no, path)
+    data = data[keep]
     try:
-        return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], frame=frame, clock=clock)
+        return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], frame=frame, clock=clock, repeated_times=repeated)
     except GroundTruthError as exc:
         raise GroundTruthError(f"{path}: {exc}") from None
 

@@ -1,4 +1,4 @@
-"""TUM, EuRoC, GNSS CSV and ROS 1/2 bag ground-truth readers on files written here."""
+"""TUM, EuRoC, GNSS CSV and ROS 1/2 bag ground-truth readers on files written here and on real benchmark files."""
 
 import numpy as np
 import pytest
@@ -8,11 +8,13 @@ from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
 from evproc.errors import GroundTruthError
+from evproc.gt import euroc
 from evproc.gt.euroc import read_euroc, write_euroc
 from evproc.gt.gnss_csv import read_gnss_csv, write_gnss_csv
 from evproc.gt.rosbag import read_bag
 from evproc.gt.trajectory import GeodeticTrack, Trajectory
 from evproc.gt.tum import format_tum, read_tum, write_tum
+from gt_realdata import real_gt
 
 
 def _traj(rng, n=50):
@@ -31,7 +33,7 @@ def test_tum_round_trip_and_errors(tmp_path, rng):
     with pytest.raises(GroundTruthError, match="columns"):
         read_tum(tmp_path / "bad.tum")
     (tmp_path / "unsorted.tum").write_text("2 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n")
-    with pytest.raises(GroundTruthError, match="increasing"):
+    with pytest.raises(GroundTruthError, match=r"unsorted.tum: line 2: time 1.0 is earlier than 2.0 on line 1"):
         read_tum(tmp_path / "unsorted.tum")
 
 
@@ -77,9 +79,11 @@ def test_gnss_csv_round_trip_and_quality(tmp_path, rng):
     track = GeodeticTrack(1.7e9 + np.arange(n) * 0.1, 48 + rng.normal(0, 1e-4, n), 11 + rng.normal(0, 1e-4, n),
                           rng.normal(500, 1, n), q)
     write_gnss_csv(tmp_path / "gnss.csv", track)
-    back = read_gnss_csv(tmp_path / "gnss.csv")
+    back = read_gnss_csv(tmp_path / "gnss.csv", qualities=(4, 5))
     np.testing.assert_allclose(back.lat_deg, track.lat_deg, atol=1e-10)
     assert len(read_gnss_csv(tmp_path / "gnss.csv", qualities=(4,))) == int((q == 4).sum())
+    # Default: the best quality present (RTK fixed), as for NMEA.
+    np.testing.assert_array_equal(read_gnss_csv(tmp_path / "gnss.csv").t_s, track.t_s[q == 4])
     (tmp_path / "x.csv").write_text("time,foo\n1,2\n")
     with pytest.raises(GroundTruthError, match="'lat' column"):
         read_gnss_csv(tmp_path / "x.csv")
@@ -163,3 +167,88 @@ def test_pose_and_odometry_bags(tmp_path, rng):
         assert isinstance(tr, Trajectory) and tr.frame == "mocap"
         np.testing.assert_allclose(tr.positions, p, atol=1e-12)
         np.testing.assert_allclose(np.abs(np.sum(tr.quaternions * q, axis=1)), 1.0, atol=1e-9)
+
+
+# --- real benchmark files, repeated and decreasing times (against evo's file_interface) -------------
+
+@pytest.mark.parametrize("name, repeated", [("tum_freiburg1_xyz-groundtruth.txt", 0), ("evo_V102_estimate.tum", 4)])
+def test_real_tum_files_match_evo(name, repeated):
+    from evo.tools import file_interface
+
+    path = real_gt(name)
+    ref = file_interface.read_tum_trajectory_file(str(path))
+    tr = read_tum(path)
+    # evo reads every line; evproc keeps the first row of each repeated time.
+    first = np.concatenate([[True], np.diff(ref.timestamps) > 0])
+    assert tr.repeated_times == repeated == int((~first).sum()) and len(tr) == int(first.sum())
+    np.testing.assert_allclose(tr.t_s, ref.timestamps[first], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(tr.positions, ref.positions_xyz[first], atol=1e-9, rtol=0)
+    q_wxyz = ref.orientations_quat_wxyz[first]
+    q_wxyz = q_wxyz / np.linalg.norm(q_wxyz, axis=1, keepdims=True)  # evproc stores unit quaternions
+    np.testing.assert_allclose(tr.quaternions, q_wxyz[:, [1, 2, 3, 0]], atol=1e-9, rtol=0)
+
+
+def test_decreasing_time_names_the_line(tmp_path):
+    (tmp_path / "a.tum").write_text("# t x y z qx qy qz qw\n\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n# note\n"
+                                    "1.5 0 0 0 0 0 0 1\n")
+    with pytest.raises(GroundTruthError, match=r"a.tum: line 6: time 1.5 is earlier than 2.0 on line 4"):
+        read_tum(tmp_path / "a.tum")
+    (tmp_path / "b.csv").write_text(euroc.HEADER + "\n10,0,0,0,1,0,0,0\n9,0,0,0,1,0,0,0\n")
+    with pytest.raises(GroundTruthError, match=r"b.csv: line 3: time 9 is earlier than 10 on line 2"):
+        read_euroc(tmp_path / "b.csv")
+    (tmp_path / "c.csv").write_text("t_utc_s,lat_deg,lon_deg,h_ellipsoid_m\n5,48,11,500\n4,48,11,500\n")
+    with pytest.raises(GroundTruthError, match=r"c.csv: line 3: time 4.0 is earlier than 5.0 on line 2"):
+        read_gnss_csv(tmp_path / "c.csv")
+    (tmp_path / "d.tum").write_text("1 0 0 0 0 0 0 1\n2 0 0 zero 0 0 0 1\n")
+    with pytest.raises(GroundTruthError, match=r"d.tum: line 2: column 4 'zero' is not a number"):
+        read_tum(tmp_path / "d.tum")
+
+
+def test_repeated_times_keep_the_first_row_in_every_reader(tmp_path, rng):
+    tr = _traj(rng, 30)
+    rep = np.sort(np.concatenate([np.arange(30), [4, 4, 17]]))  # rows 4 (three times) and 17 (twice)
+    pos = tr.positions[rep] + np.where(np.diff(np.concatenate([[-1], rep]))[:, None] == 0, 1.0, 0.0)
+    q = tr.quaternions[rep]
+    (tmp_path / "r.tum").write_text(format_tum(tr.t_s[rep], pos, q))
+    got = read_tum(tmp_path / "r.tum")
+    assert got.repeated_times == 3
+    np.testing.assert_allclose(got.positions, tr.positions, atol=1e-8)  # the first of each, not the +1 m copies
+    rows = [f"{int(round(t * 1e9))}," + ",".join(f"{v:.9f}" for v in (*p, qq[3], *qq[:3]))
+            for t, p, qq in zip(tr.t_s[rep], pos, q)]
+    (tmp_path / "r.csv").write_text(euroc.HEADER + "\n" + "\n".join(rows) + "\n")
+    got = read_euroc(tmp_path / "r.csv")
+    assert got.repeated_times == 3
+    np.testing.assert_allclose(got.positions, tr.positions, atol=1e-8)
+    (tmp_path / "g.csv").write_text("t_utc_s,lat_deg,lon_deg,h_ellipsoid_m,quality\n" + "".join(
+        f"{t!r},{48 + p[0] * 1e-5!r},{11 + p[1] * 1e-5!r},{p[2]!r},4\n" for t, p in zip(tr.t_s[rep].tolist(), pos.tolist())))
+    got = read_gnss_csv(tmp_path / "g.csv")
+    assert got.repeated_times == 3 and len(got) == 30
+    np.testing.assert_allclose(got.h_m, tr.positions[:, 2], atol=1e-12)
+
+
+def test_euroc_headers_match_evo(tmp_path, rng):
+    from evo.tools import file_interface
+
+    tr = _traj(rng, 40)
+    t_ns = np.round(tr.t_s * 1e9).astype(np.int64)
+    wxyz = tr.quaternions[:, [3, 0, 1, 2]]
+    extra = rng.normal(size=(40, 9))
+    state = ("#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
+             "v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], "
+             "b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], "
+             "b_a_RS_S_z [m s^-2]")
+    for name, header, cols in (("vicon.csv", euroc.HEADER, []), ("state.csv", state, [extra])):
+        vals = np.column_stack([tr.positions, wxyz, *cols])
+        (tmp_path / name).write_text(header + "\n" + "".join(
+            f"{t}," + ",".join(repr(float(v)) for v in row) + "\n" for t, row in zip(t_ns, vals)))
+        ref = file_interface.read_euroc_csv_trajectory(str(tmp_path / name))
+        got = read_euroc(tmp_path / name)
+        np.testing.assert_allclose(got.t_s, ref.timestamps, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(got.positions, ref.positions_xyz, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(got.quaternions, ref.orientations_quat_wxyz[:, [1, 2, 3, 0]], atol=1e-9, rtol=0)
+    leica = "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m]\n" + "".join(
+        f"{t},{p[0]!r},{p[1]!r},{p[2]!r}\n" for t, p in zip(t_ns, tr.positions.tolist()))
+    (tmp_path / "leica.csv").write_text(leica)
+    got = read_euroc(tmp_path / "leica.csv")
+    assert got.quaternions is None
+    np.testing.assert_array_equal(got.positions, tr.positions)
