@@ -106,11 +106,28 @@ def _stats_rows(m: dict) -> list[dict]:
     return rows
 
 
+def _broken(t: np.ndarray, *cols: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``t (M,)`` and columns ``(M, ...)`` with a NaN row inserted wherever poses are missing.
+
+    A pose is missing where consecutive matched poses lie more than 1.5 median pose periods
+    apart (a detection gap, a dropped outlier, ground truth missing): matplotlib then breaks the
+    line there instead of drawing a straight segment across the gap.
+    """
+    if t.size < 3:
+        return (t, *cols)
+    dt = np.diff(t)
+    cut = np.flatnonzero(dt > 1.5 * np.median(dt)) + 1
+    nan_t = np.insert(t.astype(np.float64), cut, np.nan)
+    return (nan_t, *(np.insert(np.asarray(c, np.float64), cut, np.nan, axis=0) for c in cols))
+
+
 def _fig_3d(r: EvalResult) -> str:
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
-    ax.plot(*r.gt.T, "k-", lw=1, label="ground truth")
-    ax.plot(*r.est.T, "r.", ms=2, label="evproc")
+    gt = r.gt if r.gt_path is None else r.gt_path  # every ground-truth sample in the evaluated span
+    ax.plot(*gt.T, "k-", lw=1, label="ground truth")
+    _, est = _broken(r.t_s, r.est)
+    ax.plot(*est.T, "r.-", lw=0.6, ms=2, label="evproc")
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
     ax.legend()
     ax.set_title("trajectory (camera frame)")
@@ -118,13 +135,19 @@ def _fig_3d(r: EvalResult) -> str:
 
 
 def _fig_time(r: EvalResult) -> str:
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    t = r.t_s - r.t_s[0]
+    fig, (ax_p, ax) = plt.subplots(2, 1, figsize=(6, 5.5), sharex=True)
+    t0 = r.t_s[0]
+    t, est, diff, err = _broken(r.t_s - t0, r.est, r.est - r.gt, r.errors_m)
+    gt_t, gt = (r.t_s, r.gt) if r.gt_path is None else (r.gt_path_t_s, r.gt_path)
     for k, axis in enumerate("xyz"):
-        ax.plot(t, r.est[:, k] - r.gt[:, k], lw=0.8, label=f"{axis} error")
-    ax.plot(t, r.errors_m, "k-", lw=1, label="|error|")
-    ax.set_xlabel("time [s]"), ax.set_ylabel("error [m]"), ax.legend(), ax.grid(alpha=0.3)
-    ax.set_title("error over time")
+        line, = ax_p.plot(t, est[:, k], ".-", lw=0.6, ms=2, label=f"{axis} evproc")
+        ax_p.plot(gt_t - t0, gt[:, k], "-", color=line.get_color(), lw=1.2, alpha=0.4)
+        ax.plot(t, diff[:, k], lw=0.8, label=f"{axis} error")
+    ax_p.plot([], [], "k-", lw=1.2, alpha=0.4, label="ground truth")
+    ax_p.set_ylabel("position [m]"), ax_p.legend(fontsize=7, ncol=2), ax_p.grid(alpha=0.3)
+    ax_p.set_title("position and error over time (lines break where poses are missing)")
+    ax.plot(t, err, "k-", lw=1, label="|error|")
+    ax.set_xlabel("time [s]"), ax.set_ylabel("error [m]"), ax.legend(fontsize=7), ax.grid(alpha=0.3)
     return _png(fig)
 
 

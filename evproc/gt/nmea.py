@@ -239,9 +239,9 @@ def read_nmea(path: str | Path, settings: NmeaSettings | None = None) -> tuple[G
     if settings.max_sentence_bytes < 16:
         raise GroundTruthError(f"NmeaSettings.max_sentence_bytes={settings.max_sentence_bytes} is below 16 B")
     window = settings.max_sentence_bytes + 3  # '$' ... '*' and the two hex digits
-    if settings.block_bytes < max(1024, 4 * window):
+    if settings.block_bytes < max(1024, 2 * window):
         raise GroundTruthError(f"NmeaSettings.block_bytes={settings.block_bytes} is below "
-                               f"{max(1024, 4 * window)} B")
+                               f"{max(1024, 2 * window)} B")
     if settings.date is not None:
         _given_date_us(settings.date)
     stats = NmeaStats()

@@ -134,3 +134,19 @@ def test_nmea_log_without_rmc_after_binary_needs_date(tmp_path, capsys, rng):
     note = next(n for n in out["notes"] if n.startswith("NMEA: "))
     assert re.search(r"\d+ checksum errors, \d+ no fix, \d+ other quality, \d+ no height, \d+ malformed", note)
     assert "np.float64" not in json.dumps(out)
+
+
+def test_report_figures_draw_the_whole_ground_truth_and_break_at_missing_poses(tmp_path, rng):
+    from evproc.eval import report
+
+    f = make_flight(tmp_path / "f", rng, duration_s=20, noise_m=0.05)
+    r = evaluate(poses=f.folder / "poses.parquet", ground_truth=f.folder / "gnss.nmea", gt_format="nmea",
+                 camera_pose=f.folder / "camera_pose.yaml", clock_offset=f.offset_s)
+    # The flight has no poses between 12 and 14 s; the ground-truth path keeps every fix in between.
+    in_gap = (r.gt_path_t_s > 12.05) & (r.gt_path_t_s < 13.95)
+    assert in_gap.sum() == 19 and not np.any((r.t_s > 12.05) & (r.t_s < 13.95))
+    assert r.gt_path_t_s[0] >= r.t_s[0] and r.gt_path_t_s[-1] <= r.t_s[-1]
+    t, est = report._broken(r.t_s, r.est)
+    gaps = np.flatnonzero(np.isnan(t))
+    assert gaps.size == 1 and t[gaps[0] - 1] < 12.0 < 14.0 < t[gaps[0] + 1] and np.isnan(est[gaps[0]]).all()
+    assert report._fig_3d(r) and report._fig_time(r)

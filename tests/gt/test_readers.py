@@ -252,3 +252,13 @@ def test_euroc_headers_match_evo(tmp_path, rng):
     got = read_euroc(tmp_path / "leica.csv")
     assert got.quaternions is None
     np.testing.assert_array_equal(got.positions, tr.positions)
+
+
+def test_messages_print_numbers_plainly(tmp_path):
+    with pytest.raises(GroundTruthError, match=r"index 1 \(t=1\.5 s\)") as info:
+        Trajectory(np.array([1.5, 1.5]), np.zeros((2, 3)))
+    assert "np." not in str(info.value)
+    (tmp_path / "a.tum").write_text("1.25 0 0 0 0 0 0 1\n1.125 0 0 0 0 0 0 1\n")
+    with pytest.raises(GroundTruthError) as info:
+        read_tum(tmp_path / "a.tum")
+    assert "time 1.125 is earlier than 1.25" in str(info.value) and "np." not in str(info.value)
