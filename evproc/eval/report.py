@@ -208,7 +208,8 @@ def flight_html(r: EvalResult) -> str:
             + ("<p><b>Range only</b>: the observer's attitude is unknown, so errors are range errors "
                "(each estimate against the GNSS distance along its own bearing).</p>"
                if m.get("mode") == "range-only" else "")
-            + (f"<p class=note>{html.escape(m['gt_notes']['parser'])}</p>" if m["gt_notes"].get("parser") else "")
+            + "".join(f"<p class=note>{html.escape(n)}</p>" for n in m.get("notes", []))
+            + (f"<p class=note>association: {html.escape(m['association'])}</p>" if m.get("association") else "")
             + "<h2>Statistics</h2>" + _table(_stats_rows(m))
             + "<h2>Error against range</h2>" + _table(m["error_vs_range"])
             + "<h2>Figures</h2><div class=figs>" + "".join(figs) + "</div>")

@@ -80,11 +80,10 @@ def find_sentences(buf: np.ndarray, *, max_sentence_bytes: int) -> Sentences:
     valid = has_cs & (xor.astype(np.int16) == hi * 16 + lo)
     end = np.where(has_cs, star + 3, star)
 
-    covered = np.zeros(n + 1, np.int32)
-    np.add.at(covered, start, 1)
-    np.add.at(covered, end, -1)
-    outside = np.cumsum(covered[:n]) == 0
-    skipped = int(np.count_nonzero(outside & ~np.isin(buf, _LINE_BYTES)))
+    # Candidates never overlap (a body stops at the next '$') and hold no NUL, CR or LF (they stop a body;
+    # the two digits after '*' are hex), so what lies outside them is a difference of counts.
+    line_bytes = np.count_nonzero((buf == _LINE_BYTES[0]) | (buf == _LINE_BYTES[1]) | (buf == _LINE_BYTES[2]))
+    skipped = int(n - np.sum(end - start) - line_bytes)
     return Sentences(start.astype(np.int64), star.astype(np.int64), end.astype(np.int64), valid, skipped)
 
 

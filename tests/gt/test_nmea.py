@@ -283,5 +283,8 @@ def test_scanner_finds_every_sentence_in_noise_and_invents_none(case):
     starts = found.start[found.valid].tolist()
     assert starts == offsets
     assert [data[s:e] for s, e in zip(starts, found.end[found.valid].tolist())] == sentences
-    # Skipped bytes are exactly those outside the candidates, less NUL and line ends.
-    assert found.skipped_bytes <= len(data) - sum(map(len, sentences))
+    # Skipped bytes are exactly those outside every candidate, less NUL and line ends (literal count).
+    inside = set()
+    for s, e in zip(found.start.tolist(), found.end.tolist()):
+        inside.update(range(s, e))
+    assert found.skipped_bytes == sum(1 for i, c in enumerate(data) if i not in inside and c not in (0, 10, 13))
