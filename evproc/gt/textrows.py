@@ -76,7 +76,7 @@ def numeric(rows: Rows, path: Path, what: str, columns: range | tuple[int, ...],
 
 
 def first_of_repeats(t: np.ndarray, line_no: np.ndarray, path: Path) -> tuple[np.ndarray, int]:
-    """Boolean mask keeping the first row of each repeated time ``t (N,)`` (float s or integer ns), and the number dropped.
+    """Mask keeping the first row of each repeated time ``t (N,)`` (float s or integer ns), and the count dropped.
 
     ``t`` must be non-decreasing in file order: a time earlier than the row before is an error
     that names both lines.

@@ -220,7 +220,8 @@ def test_repeated_times_keep_the_first_row_in_every_reader(tmp_path, rng):
     assert got.repeated_times == 3
     np.testing.assert_allclose(got.positions, tr.positions, atol=1e-8)
     (tmp_path / "g.csv").write_text("t_utc_s,lat_deg,lon_deg,h_ellipsoid_m,quality\n" + "".join(
-        f"{t!r},{48 + p[0] * 1e-5!r},{11 + p[1] * 1e-5!r},{p[2]!r},4\n" for t, p in zip(tr.t_s[rep].tolist(), pos.tolist())))
+        f"{t!r},{48 + p[0] * 1e-5!r},{11 + p[1] * 1e-5!r},{p[2]!r},4\n"
+        for t, p in zip(tr.t_s[rep].tolist(), pos.tolist())))
     got = read_gnss_csv(tmp_path / "g.csv")
     assert got.repeated_times == 3 and len(got) == 30
     np.testing.assert_allclose(got.h_m, tr.positions[:, 2], atol=1e-12)
