@@ -8,6 +8,7 @@ separator, integer-nanosecond or decimal-second stamps). Headers seen in the wil
 
 - TUM (evo, TUM RGB-D): ``# timestamp tx ty tz qx qy qz qw``, ``#timestamp tx ty tz qx qy qz qw``,
   ``# timestamp(s) tx ty tz qx qy qz qw``; rpg_trajectory_evaluation: ``# time x y z qx qy qz qw``;
+  evproc's own ``# t_s tx ty tz qx qy qz qw``;
 - EuRoC: ``#timestamp [ns],p_RS_R_x [m],...`` (vicon0, leica0), ``#timestamp, p_RS_R_x [m], ...``
   (state_groundtruth_estimate0);
 - GNSS CSV: a header naming latitude and longitude columns.
@@ -29,7 +30,7 @@ DATA_LINES = 20
 """Data lines scored at most."""
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 _BAG_MAGIC = (b"#ROSBAG V2.0", b"\x89MCAP0\r\n", b"SQLite format 3\x00")
-_TUM_HEADER = re.compile(r"^(timestamp|time|t|stamp)(\s*\[?\(?s\)?\]?)?\s*,?\s*(t?x|p_?x)\b", re.I)
+_TUM_HEADER = re.compile(r"^(timestamp|time|t|stamp)(_s|\s*\[s\]|\s*\(s\))?\s*,?\s*(t?x|p_?x)\b", re.I)
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _LAT_LON = re.compile(r"\blat(itude|_deg)?\b.*\blon(gitude|_deg)?\b", re.I)
 

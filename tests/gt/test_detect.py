@@ -52,6 +52,8 @@ HEADERS = {
     # rpg_trajectory_evaluation results/*/stamped_ba_estimate*.txt: no header, plain decimals
     "rpg_ba": ("1403636580.06356 0.0181877944299054 -0.0013734253955102 -0.0534724024379643 -0.0440002755726213 "
                "-0.819195866022838 -0.012211455873595 0.571693090027066\n", "tum"),
+    # evproc's own writers (simulator gt_*.tum)
+    "tum_evproc": ("# t_s tx ty tz qx qy qz qw\n" + _POSE + "\n", "tum"),
     # EuRoC mav0/vicon0/data.csv and mav0/leica0/data.csv
     "euroc_vicon": ("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n"
                     + _EUROC_ROW + "\n", "euroc"),
