@@ -11,7 +11,8 @@ A manifest is YAML::
       - {name: f1, poses: f1/poses.parquet, ground_truth: f1/gnss.nmea,
          camera_pose: f1/camera_pose.yaml, visibility: f1/visibility.csv}
 
-Relative paths are relative to the manifest's folder.
+Relative paths are relative to the manifest's folder; ``gt_format`` defaults to the format found
+in the file's content, and ``date`` (YYYY-MM-DD) dates an NMEA log without RMC/ZDA sentences.
 """
 
 from __future__ import annotations
@@ -22,16 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from evproc.errors import ConfigError
+from evproc.errors import ConfigError, GroundTruthError
 from evproc.eval import stats as st
 from evproc.evaluate import EvalResult, EvalSettings, evaluate
+from evproc.gt.detect import guess_gt_format
 from evproc.yamlsafe import load_yaml
 
 MANIFEST_FORMAT = "evproc-dataset/1"
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
 _PATH_KEYS = ("poses", "ground_truth", "camera_pose", "visibility", "store", "observer")
 _KEYS = (*_PATH_KEYS, "name", "gt_format", "align", "clock_offset", "gt_topic", "camera", "observer_format",
-         "observer_topic")
+         "observer_topic", "date")
 
 
 @dataclass(frozen=True)
@@ -69,12 +71,17 @@ def read_manifest(path: str | Path) -> tuple[str, list[dict]]:
         unknown = sorted(set(spec) - set(_KEYS))
         if unknown:
             raise ConfigError(f"{path}: flights[{k}] has unknown keys {unknown}")
-        for key in ("poses", "ground_truth", "gt_format"):
+        for key in ("poses", "ground_truth"):
             if key not in spec:
                 raise ConfigError(f"{path}: flights[{k}] lacks {key!r}")
         for key in _PATH_KEYS:
             if spec.get(key) is not None:
                 spec[key] = (path.parent / spec[key]).resolve()
+        if spec.get("gt_format") is None:
+            try:
+                spec["gt_format"] = guess_gt_format(spec["ground_truth"])
+            except GroundTruthError as exc:
+                raise ConfigError(f"{path}: flights[{k}] has no 'gt_format' and {exc}") from None
         spec.setdefault("name", f"flight{k}")
         flights.append(spec)
     names = [f["name"] for f in flights]

@@ -150,3 +150,23 @@ def test_report_figures_draw_the_whole_ground_truth_and_break_at_missing_poses(t
     gaps = np.flatnonzero(np.isnan(t))
     assert gaps.size == 1 and t[gaps[0] - 1] < 12.0 < 14.0 < t[gaps[0] + 1] and np.isnan(est[gaps[0]]).all()
     assert report._fig_3d(r) and report._fig_time(r)
+
+
+def test_manifest_flights_detect_their_format_and_take_a_date(tmp_path, rng):
+    from evproc.eval.dataset import evaluate_dataset
+
+    f = make_flight(tmp_path / "f", rng, duration_s=15, noise_m=0.05)
+    day = dt.datetime.fromtimestamp(f.offset_s, tz=dt.timezone.utc).strftime("%Y-%m-%d")
+    gga_only = "".join(line + "\r\n" for line in (f.folder / "gnss.nmea").read_text().splitlines() if "GGA" in line)
+    (f.folder / "gga.nmea").write_text(gga_only)
+    (tmp_path / "dataset.yaml").write_text(
+        "format: evproc-dataset/1\nflights:\n"
+        f"  - {{name: a, poses: f/poses.parquet, ground_truth: f/gnss.nmea, camera_pose: f/camera_pose.yaml, "
+        f"clock_offset: {f.offset_s!r}}}\n"
+        f"  - {{name: b, poses: f/poses.parquet, ground_truth: f/gga.nmea, camera_pose: f/camera_pose.yaml, "
+        f"clock_offset: {f.offset_s!r}, date: '{day}'}}\n")
+    d = evaluate_dataset(manifest=tmp_path / "dataset.yaml")
+    a, b = d.flights
+    assert a.metrics["gt_format"] == b.metrics["gt_format"] == "nmea"
+    np.testing.assert_array_equal(a.errors_m, b.errors_m)
+    assert b.metrics["gt_notes"]["date_source"] == "given"
