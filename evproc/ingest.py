@@ -12,7 +12,7 @@ import shutil
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -115,8 +115,10 @@ def _alive(pid: int) -> bool:
 
 def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrupt: OnCorrupt = "error",
            progress: bool = True, store_settings: StoreSettings | None = None,
-           geometry: tuple[int, int] | None = None) -> IngestResult:
-    """Decode ``sources`` (any supported format, by content) into one store at ``out``."""
+           geometry: tuple[int, int] | None = None, topic: str | None = None) -> IngestResult:
+    """Decode ``sources`` (any supported format, by content) into one store at ``out``.
+
+    ``topic``: the event topic of ROS bag sources (needed when a bag has several cameras)."""
     from tqdm import tqdm
 
     start = time.perf_counter()
@@ -127,7 +129,7 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
         raise StoreError(f"{out}: already exists (use --overwrite to replace it)")
     if on_corrupt not in ("error", "skip"):
         raise DecodeError(f"on_corrupt must be 'error' or 'skip', got {on_corrupt!r}")
-    settings = ReaderSettings(on_corrupt=on_corrupt)
+    settings = ReaderSettings(on_corrupt=on_corrupt, topic=topic)
     readers: list[EventReader] = []
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     if out.parent.is_dir():
@@ -138,7 +140,7 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
         # Sources go in order of their first event, found by a small separate read of each (a
         # second open per source: keeping each source's first decoded chunk instead would hold one
         # read buffer per source, unbounded memory for many files). One source is not peeked.
-        order = sorted(range(len(readers)), key=lambda i: _first_t(readers[i].path, on_corrupt)) \
+        order = sorted(range(len(readers)), key=lambda i: _first_t(readers[i].path, settings)) \
             if len(readers) > 1 else [0]
         streams = [readers[i] for i in order]
         if tmp.exists():
@@ -163,9 +165,9 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
     return IngestResult(out, writer.n_events, writer.n_triggers, skipped, seconds, writer.n_events / max(seconds, 1e-9))
 
 
-def _first_t(path: Path, on_corrupt: OnCorrupt) -> int:
+def _first_t(path: Path, settings: ReaderSettings) -> int:
     """Time of the first event of ``path`` (-1 if it has none), reading as little as possible."""
-    with open_reader(path, ReaderSettings(chunk_bytes=PEEK_BYTES, on_corrupt=on_corrupt)) as reader:
+    with open_reader(path, replace(settings, chunk_bytes=PEEK_BYTES)) as reader:
         for events, _ in reader.chunks():
             if len(events):
                 return int(events.t[0])
@@ -196,6 +198,11 @@ def _check_overlap(reader: EventReader, t_first: int, t_before: int) -> None:
                           f"ends (t={t_before} us): sources overlap in time")
 
 
+def _append_index(writer: StoreWriter, reader: EventReader) -> None:
+    for name, values in reader.take_index().items():
+        writer.append_index(name, values)
+
+
 def _write_source(writer: StoreWriter, reader: EventReader, width: int, height: int, bar) -> dict:
     """Append one source's chunks (checked against the geometry and the previous source's end).
 
@@ -209,6 +216,8 @@ def _write_source(writer: StoreWriter, reader: EventReader, width: int, height: 
             _check_overlap(reader, int(events.t[0]), t_before)
         writer.append(events)
         writer.append_triggers(triggers)
+        _append_index(writer, reader)
         bar.update(len(events))
+    _append_index(writer, reader)
     return {"name": reader.path.name, "format": reader.format_name, "header": reader.header,
             "n_events": writer.n_events - n0, "skipped": reader.stats.skipped}

@@ -30,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="events per zarr chunk (default: StoreSettings.chunk_events)")
     parser.add_argument("--geometry", type=_geometry, default=None, metavar="WxH",
                         help="sensor size for formats that do not state it (text, npy, DSEC HDF5)")
+    parser.add_argument("--topic", default=None, metavar="T",
+                        help="ROS bags: the event topic to ingest (needed when the bag has several)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     settings = StoreSettings(chunk_events=args.chunk_events) if args.chunk_events else None
     result = ingest([Path(s) for s in args.sources], Path(args.output), overwrite=args.overwrite,
                     on_corrupt=args.on_corrupt, progress=not args.no_progress, store_settings=settings,
-                    geometry=args.geometry)
+                    geometry=args.geometry, topic=args.topic)
     print(f"{result.path}: {result.events:,} events, {result.triggers:,} triggers, {result.skipped:,} skipped, "
           f"{result.seconds:.2f} s ({result.rate / 1e6:.1f} M events/s)")
     return 0

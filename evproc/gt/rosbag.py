@@ -1,4 +1,8 @@
-"""Ground truth from ROS 1 ``.bag`` and ROS 2 (sqlite3 / mcap) bags, via ``rosbags``' AnyReader.
+"""Ground truth from ROS 1 ``.bag`` and ROS 2 (sqlite3 / mcap) bags, via ``rosbags``.
+
+Bags open through :func:`evproc.io.bag.open_bag`: a ROS 2 folder with an empty or missing
+``storage_identifier``, or a bare ``.mcap`` / ``.db3`` file, is read by its files' magic bytes,
+and a bag that cannot be read gives one line naming its topics and their types.
 
 Supported messages: ``sensor_msgs/msg/NavSatFix`` (-> :class:`GeodeticTrack`; status -1 = no fix
 is dropped and counted), ``geometry_msgs/msg/PoseStamped`` and ``nav_msgs/msg/Odometry``
@@ -10,11 +14,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.typesys import Stores, get_typestore
 
 from evproc.errors import GroundTruthError
 from evproc.gt.trajectory import GeodeticTrack, Trajectory, sort_unique
+from evproc.io.bag import open_bag
 
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry")
@@ -27,21 +30,17 @@ def _stamp_s(msg) -> float:
 def read_bag(path: str | Path, *, topic: str | None = None, frame: str = "") -> GeodeticTrack | Trajectory:
     """Read one topic (default: the only NavSatFix/pose topic) of a ROS 1 or ROS 2 bag."""
     path = Path(path)
-    typestore = get_typestore(Stores.ROS2_HUMBLE)
-    try:
-        with AnyReader([path], default_typestore=typestore) as reader:
-            usable = [c for c in reader.connections if c.msgtype in (NAVSATFIX, *POSE_TYPES)]
-            if topic is not None:
-                usable = [c for c in usable if c.topic == topic]
-            topics = sorted({c.topic for c in usable})
-            if len(topics) != 1:
-                want = f"topic {topic!r}" if topic else "exactly one NavSatFix/PoseStamped/Odometry topic"
-                raise GroundTruthError(f"{path}: expected {want}, found {topics or 'none'} "
-                                       f"(all topics: {sorted({c.topic for c in reader.connections})})")
-            msgtype = usable[0].msgtype
-            msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=usable)]
-    except AnyReaderError as exc:
-        raise GroundTruthError(f"{path}: not a readable ROS bag ({exc})") from None
+    with open_bag(path, error=GroundTruthError) as reader:
+        usable = [c for c in reader.connections if c.msgtype in (NAVSATFIX, *POSE_TYPES)]
+        if topic is not None:
+            usable = [c for c in usable if c.topic == topic]
+        topics = sorted({c.topic for c in usable})
+        if len(topics) != 1:
+            want = f"topic {topic!r}" if topic else "exactly one NavSatFix/PoseStamped/Odometry topic"
+            raise GroundTruthError(f"{path}: expected {want}, found {topics or 'none'} "
+                                   f"(all topics: {reader.describe()})")
+        msgtype = usable[0].msgtype
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=usable)]
     if not msgs:
         raise GroundTruthError(f"{path}: topic {topics[0]} has no messages")
     t = np.array([_stamp_s(m) for m in msgs])

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar, Literal
 
+import numpy as np
+
 from evproc.events import Events, Triggers
 
 OnCorrupt = Literal["error", "skip"]
@@ -30,6 +32,8 @@ class ReaderSettings:
     """Threads of the EVT 3.0 word decoder: 1, or 2 (a second thread decodes ahead from a predicted
     state, checked when the first arrives; ~1.5x the events per second on two idle cores and up
     to ~60 MiB more memory; ``evproc ingest`` keeps 1, its compression uses the second core)."""
+    topic: str | None = None
+    """ROS bags only: the event topic to read (None: the bag's only event topic)."""
 
 
 @dataclass
@@ -97,6 +101,11 @@ class EventReader(abc.ABC):
     @abc.abstractmethod
     def chunks(self) -> Iterator[tuple[Events, Triggers]]:
         """Yield decoded chunks in file order; ``t`` is non-decreasing across chunks."""
+
+    def take_index(self) -> dict[str, np.ndarray]:
+        """Side tables decoded since the last call, ``{name: (K,) int64}``, for the store's
+        ``index/NAME`` (ROS bags: ``bag_t_us`` and ``bag_stamp_ns``); empty for other formats."""
+        return {}
 
     def close(self) -> None:
         """Release file handles."""

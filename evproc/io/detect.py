@@ -18,8 +18,9 @@ from evproc.io.base import EventReader, ReaderSettings
 SNIFF_BYTES = 64 * 1024
 """Bytes of the file head handed to each reader's ``sniff``, B."""
 
-_REGISTRY: tuple[tuple[str, str, bytes], ...] = (
-    # (module, class, magic): every file the class claims starts with ``magic`` (b"": any file).
+_REGISTRY: tuple[tuple[str, str, bytes | tuple[bytes, ...]], ...] = (
+    # (module, class, magic): every file the class claims starts with ``magic`` (b"": any file;
+    # a tuple: any of them).
     ("evproc.io.evt3", "Evt3Reader", b"%"),  # RAW and DAT headers are '% key value' lines from byte 0
     ("evproc.io.evt2", "Evt2Reader", b"%"),
     ("evproc.io.dat", "DatReader", b"%"),
@@ -27,6 +28,8 @@ _REGISTRY: tuple[tuple[str, str, bytes], ...] = (
     ("evproc.io.hdf5", "PropheseeHdf5Reader", b"\x89HDF\r\n\x1a\n"),
     ("evproc.io.aedat4", "Aedat4Reader", b"#!AER-DAT4.0\r\n"),
     ("evproc.io.npy", "NpyReader", b"\x93NUMPY"),
+    # ROS 1 bag, ROS 2 mcap and sqlite3 storage files (a ROS 2 bag folder: see detect_reader)
+    ("evproc.io.rosbag_events", "BagEventReader", (b"#ROSBAG V2.0\n", b"\x89MCAP0\r\n", b"SQLite format 3\x00")),
     ("evproc.io.text", "TextReader", b""),
 )
 
@@ -63,6 +66,10 @@ def _head(path: Path) -> bytes:
 def detect_reader(path: str | Path) -> type[EventReader]:
     """The reader class that claims ``path`` (FormatNotRecognizedError naming the file otherwise)."""
     path = Path(path)
+    if path.is_dir():  # a ROS 2 bag is a folder (metadata.yaml and its storage files)
+        cls = _load("evproc.io.rosbag_events", "BagEventReader")
+        if cls is not None and cls.sniff(path, b""):
+            return cls
     head = _head(path)
     for module_name, class_name, magic in _REGISTRY:
         if head.startswith(magic):

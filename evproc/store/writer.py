@@ -206,7 +206,8 @@ class StoreWriter:
         self._tr_value = _Column(tg, "value", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d)
         ix = group.require_group("index")
         self._ms = _Column(ix, "ms_to_idx", T_DTYPE, settings.ms_index_chunk, 1, _blosc(settings, "shuffle"), f, d)
-        self._columns = (self._t, self._x, self._y, self._p, self._tr_t, self._tr_id, self._tr_value, self._ms)
+        self._columns = [self._t, self._x, self._y, self._p, self._tr_t, self._tr_id, self._tr_value, self._ms]
+        self._side: dict[str, _Column] = {}  # index/NAME side tables, created on first append
         self.n_events = 0
         self.t_first_us: int | None = None
         self.t_last_us: int | None = None
@@ -337,6 +338,20 @@ class StoreWriter:
         self._tr_id.append(np.asarray(triggers.id, P_DTYPE))
         self._tr_value.append(np.asarray(triggers.value, P_DTYPE))
         self._t_last_trigger = int(t[-1])
+
+    def append_index(self, name: str, values: np.ndarray) -> None:
+        """Append int64 values to the side table ``index/NAME``, shape (K,), created on first use
+        (e.g. a ROS bag's ``bag_t_us`` / ``bag_stamp_ns``, one row per message; docs/store.md)."""
+        self._check_open()
+        values = np.asarray(values, dtype=T_DTYPE)
+        if name not in self._side:
+            if name == "ms_to_idx" or not name.isidentifier():
+                raise StoreError(f"{self.path}: index/{name} is not a valid side table name")
+            s = self.settings
+            self._side[name] = _Column(self._group.require_group("index"), name, T_DTYPE, s.ms_index_chunk, 1,
+                                       _blosc(s, "shuffle"), s.in_flight_chunks, s.chunk_writes == "direct")
+            self._columns.append(self._side[name])
+        self._side[name].append(values)
 
     def finalize(self, extra_attrs: dict | None = None) -> None:
         """Flush buffers, write counts and times, then ``complete: true`` as the very last write."""
