@@ -143,7 +143,7 @@ class Bag:
             raise self._error(f"{self.path}: no definition of message type {msgtype} "
                               f"(evproc knows the ROS built-in types and {', '.join(shipped_types())})") from None
         except Exception as exc:  # noqa: BLE001 - serde raises struct.error, IndexError, ValueError, ...
-            raise self._error(f"{self.path}: a {msgtype} message does not deserialise as that type "
+            raise self._error(f"{self.path}: a message does not deserialise as its type {msgtype} "
                               f"({_detail(exc)})") from None
 
     def digest_mismatch(self, topic: BagTopic) -> str | None:
