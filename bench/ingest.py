@@ -11,7 +11,12 @@ as a whole process, also on a 2-event file, whose cost (start-up: imports, numba
 taken off to give the whole process's rate past start-up. Prints a table and ratios; the
 'CPU s/100M' column (all threads of the process) is the figure that holds under load.
 
+``--bag`` adds the ROS bag rows: the same file's EVT 3.0 payload cut into
+``event_camera_msgs/EventPacket`` messages of ``--packet-bytes`` (written once with rosbags' mcap
+writer, cached), decoded through rosbags and ingested, each next to the RAW file's own row.
+
 Usage: python bench/ingest.py [--events N] [--no-evlib] [--no-cold] [--repeats R] [--file RAW]
+                              [--bag [--packet-bytes B]]
 """
 
 from __future__ import annotations
@@ -130,22 +135,27 @@ def generate(path: Path, n_events: int, seed: int, scene: SceneSettings) -> None
 # -- measurements, each in a child process -----------------------------------------------------------
 
 
-def _decode_ours(path: str, threads: int = 1) -> dict:
-    """Our reader in-process with ``ReaderSettings(decode_threads=threads)``."""
-    from evproc.io.base import ReaderSettings
-    from evproc.io.evt3 import Evt3Reader
-
-    # Load the cached numba kernel before timing, on a tiny file.
-    warm = Path(tempfile.mkdtemp()) / "warm.raw"
+def _warm_kernel() -> None:
+    """Load the cached numba kernel before timing, on a tiny file."""
     from evproc.events import Events
+    from evproc.io.evt3 import Evt3Reader
     from evproc.io.evt3_writer import Evt3Writer
 
+    warm = Path(tempfile.mkdtemp()) / "warm.raw"
     with Evt3Writer(warm, width=64, height=64) as w:
         w.write(Events.from_arrays([1, 2], [1, 2], [1, 2], [0, 1]))
     with Evt3Reader(warm) as r:
         for _ in r.chunks():
             pass
     shutil.rmtree(warm.parent)
+
+
+def _decode_ours(path: str, threads: int = 1) -> dict:
+    """Our reader in-process with ``ReaderSettings(decode_threads=threads)``."""
+    from evproc.io.base import ReaderSettings
+    from evproc.io.evt3 import Evt3Reader
+
+    _warm_kernel()
     n = 0
     t_last = -1
     start, cpu = time.perf_counter(), time.process_time()
@@ -223,6 +233,57 @@ def _ingest_in_process(path: str, chunk_writes: str) -> dict:
     return {"events": result.events, "seconds": seconds, "cpu_s": cpu_s, "t_last_us": -1}
 
 
+def bag_of(path: Path, packet_bytes: int) -> Path:
+    """An mcap bag (cached beside ``path``) of ``path``'s EVT 3.0 payload in packets of ``packet_bytes``."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from evproc.io.bag import MSG_DIR
+    from evproc.io.raw_header import read_header
+
+    bag = DATA_DIR / f"{path.stem}_bag{packet_bytes}"
+    if bag.exists():
+        return bag
+    header = read_header(path)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    msgtype = "event_camera_msgs/msg/EventPacket"
+    ts.register(get_types_from_msg((MSG_DIR / "event_camera_msgs" / "EventPacket.msg").read_text(), msgtype))
+    T = ts.types
+    tmp = bag.with_name(bag.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    with path.open("rb") as fh, Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/event_camera/events", msgtype, typestore=ts)
+        fh.seek(header.data_offset)
+        k = 0
+        while chunk := fh.read(packet_bytes):
+            stamp_ns = 1_700_000_000_000_000_000 + k * 1_000_000
+            hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=0),
+                                           frame_id="cam")
+            msg = T[msgtype](header=hdr, height=header.height or 0, width=header.width or 0, seq=k, time_base=0,
+                             encoding="evt3", is_bigendian=False, events=np.frombuffer(chunk, np.uint8))
+            w.write(conn, stamp_ns, ts.serialize_cdr(msg, msgtype))
+            k += 1
+    os.replace(tmp, bag)
+    return bag
+
+
+def _decode_bag(path: str) -> dict:
+    """Our bag reader: rosbags' mcap reading + deserialisation + the EVT 3.0 kernel, no store."""
+    from evproc.io.rosbag_events import BagEventReader
+
+    _warm_kernel()  # the same compiled word loop as the RAW reader's, loaded untimed as there
+    n = 0
+    t_last = -1
+    start, cpu = time.perf_counter(), time.process_time()
+    with BagEventReader(path) as reader:
+        for events, _ in reader.chunks():
+            n += len(events)
+            if len(events):
+                t_last = int(events.t[-1])
+    return {"events": n, "seconds": time.perf_counter() - start, "cpu_s": time.process_time() - cpu,
+            "t_last_us": t_last}
+
+
 def _peak_rss_mib() -> float:
     """This process's peak resident memory (VmHWM), MiB."""
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -235,7 +296,8 @@ WORKERS = {"ours": _decode_ours, "ours-2-threads": lambda path: _decode_ours(pat
            "expelliarmus": _decode_expelliarmus, "evlib": _decode_evlib, "ingest": _ingest,
            "ingest-start-up": _ingest_start_up,
            "ingest-zarr": lambda path: _ingest_in_process(path, "zarr"),
-           "ingest-direct": lambda path: _ingest_in_process(path, "direct")}
+           "ingest-direct": lambda path: _ingest_in_process(path, "direct"),
+           "bag": _decode_bag, "ingest-bag": lambda path: _ingest_in_process(path, "direct")}
 
 
 def drop_cache(path: Path) -> str:
@@ -275,7 +337,7 @@ def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
     how = drop_cache(path) if cold else "warm"
     out, _, _, status, _ = run_child([sys.executable, __file__, "--worker", kind, str(path)])
     name = {"ingest": "evproc ingest", "ingest-zarr": "ingest() zarr", "ingest-direct": "ingest() direct",
-            "ingest-start-up": "start-up"}.get(kind, kind)
+            "ingest-start-up": "start-up", "bag": "bag decode", "ingest-bag": "ingest() bag"}.get(kind, kind)
     if status:
         return {"name": name, "cache": how, "error": f"exit {status}"}
     result = json.loads(out.strip().splitlines()[-1])
@@ -307,6 +369,9 @@ def main() -> int:
     parser.add_argument("--no-cold", action="store_true", help="skip the cold-cache runs")
     parser.add_argument("--file", type=Path, help="measure this EVT 3.0 file instead of the generated LED one "
                         "(e.g. `evproc simulate uvdar --raw`'s recording.raw: a thesis-like word mix)")
+    parser.add_argument("--bag", action="store_true", help="add the ROS bag rows (same events as EventPackets)")
+    parser.add_argument("--packet-bytes", type=int, default=64 * 1024,
+                        help="bytes of EVT 3.0 per EventPacket for --bag (default 64 KiB)")
     parser.add_argument("--worker", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -338,6 +403,11 @@ def main() -> int:
     for kind in ("ingest-zarr", "ingest-direct"):
         rows.append(min((measure(kind, path, False, args.events) for _ in range(args.repeats)),
                         key=lambda r: r.get("seconds", np.inf)))
+    if args.bag:
+        bag = bag_of(path, args.packet_bytes)
+        for kind in ("bag", "ingest-bag"):
+            rows.append(min((measure(kind, bag, False, args.events) for _ in range(args.repeats)),
+                            key=lambda r: r.get("seconds", np.inf)))
     start_up = None
     if ingest_available():
         start_up = measure("ingest-start-up", path, False, args.events)
@@ -372,6 +442,14 @@ def main() -> int:
                 print(f"`evproc ingest` ({r['cache']}) past start-up: "
                       f"{r['events'] / (r['seconds'] - start_up['seconds']) / 1e6:.1f} M events/s, "
                       f"{(r['cpu_s'] - start_up['cpu_s']) / r['events'] * 1e8:.2f} CPU-s per 100 M events")
+    if args.bag:
+        by_name = {r["name"]: r for r in rows if r["cache"] == "warm" and "error" not in r}
+        for bag_row, raw_row in (("bag decode", "ours"), ("ingest() bag", "ingest() direct")):
+            if bag_row in by_name and raw_row in by_name:
+                b, r = by_name[bag_row], by_name[raw_row]
+                print(f"{bag_row} / {raw_row} (same events, {args.packet_bytes} B packets): "
+                      f"{b['events'] / b['seconds'] / (r['events'] / r['seconds']):.2f} of the RAW file's "
+                      f"events/s ({b['events'] / b['cpu_s'] / (r['events'] / r['cpu_s']):.2f} per CPU-s)")
     for r in rows:
         if "error" not in r and r["events"] != rows[0]["events"]:
             print(f"{r['name']} ({r['cache']}) decoded {r['events']:,} of the file's {rows[0]['events']:,} events "

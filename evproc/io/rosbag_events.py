@@ -171,15 +171,17 @@ class BagEventReader(EventReader):
         state = _evt3_kernel.new_state() if evt3 else bag_codecs.new_cmp_state()
         counters = np.zeros(3, dtype=np.int64)
         out = _Batch(BATCH_EVENTS + slack)
-        carry = b""  # an odd byte at a packet's end starts the next packet's first word
+        carry = np.empty(0, np.uint8)  # an odd byte at a packet's end starts the next packet's first word
         for index, stamp_ns, msg in self._packets():
             if msg.is_bigendian:
                 raise DecodeError(f"{self._where(index, stamp_ns)}: is_bigendian is set; {self._encoding} "
                                   "words are little-endian")
-            data = carry + bytes(msg.events) if carry else bytes(msg.events)
-            usable = len(data) - len(data) % 2
+            # A fresh, writable copy: the kernel's cached compilation is for writable word arrays
+            # (as the RAW readers' buffers); a read-only view of the message compiled a second one.
+            data = np.concatenate([carry, np.asarray(msg.events, dtype=np.uint8)])
+            usable = data.size - data.size % 2
             carry = data[usable:]
-            words = np.frombuffer(data, dtype="<u2", count=usable // 2)
+            words = data[:usable].view("<u2")
             if not evt3:
                 state[bag_codecs.CMP_HIGH] = state[bag_codecs.CMP_LOW] = 0
             first = out.n
@@ -214,7 +216,7 @@ class BagEventReader(EventReader):
             if out.n >= BATCH_EVENTS // 2:
                 yield from self._flush(out)
         yield from self._flush(out)
-        if carry:
+        if carry.size:
             what = f"{self._encoding} events end with an odd byte (half a 16-bit word)"
             if not skip:
                 raise DecodeError(f"{self.path}: topic {self._topic.topic}: {what}")
