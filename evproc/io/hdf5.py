@@ -4,7 +4,9 @@
 DSEC stores ``t`` relative to ``/t_offset`` (us), so absolute ``t = t + t_offset``. Blosc and the
 other hdf5plugin filters are registered by importing ``hdf5plugin``. Prophesee writes
 ``/CD/events`` with its ECF codec (HDF5 filter 0x8ECF = 36559), which hdf5plugin does not ship:
-when it is not registered the reader says so instead of failing inside HDF5.
+a dataset whose only filter is ECF is read chunk by chunk, raw, and decoded by
+:mod:`evproc.io.ecf` (no plugin needed); ECF behind other filters needs Prophesee's plugin, and
+the reader says so when it is not registered instead of failing inside HDF5.
 """
 
 from __future__ import annotations
@@ -18,11 +20,14 @@ import numpy as np
 
 from evproc.errors import DecodeError
 from evproc.events import Events, Triggers
+from evproc.io import ecf
 from evproc.io.base import EventReader, ReaderSettings
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-ECF_FILTER_ID = 0x8ECF
-"""HDF5 filter id of Prophesee's ECF event codec."""
+ECF_FILTER_ID = ecf.ECF_FILTER_ID
+ECF_EVENT_DTYPE = np.dtype({"names": ["x", "y", "p", "t"], "formats": ["<u2", "<u2", "<i2", "<i8"],
+                            "offsets": [0, 2, 4, 8], "itemsize": 16})
+"""The ``EventCD`` record ECF decodes to (ecf_codec.h), which the dataset's type must be."""
 ECF_HINT = ("ECF codec not available, install Prophesee's HDF5 ECF plugin "
             "(https://github.com/prophesee-ai/hdf5_ecf, also shipped with the Metavision SDK) "
             "and point HDF5_PLUGIN_PATH at it")
@@ -39,6 +44,12 @@ def _check_filters(path: Path, dset: h5py.Dataset) -> None:
             raise DecodeError(f"{path}: {dset.name} is ECF-compressed: {ECF_HINT}")
         label = name.decode(errors="replace") if isinstance(name, bytes) else name
         raise DecodeError(f"{path}: {dset.name} needs HDF5 filter {code} ({label}), which is not available")
+
+
+def _ecf_only(dset: h5py.Dataset) -> bool:
+    """Whether ECF is the dataset's one and only filter (what Metavision writes)."""
+    plist = dset.id.get_create_plist()
+    return plist.get_nfilters() == 1 and plist.get_filter(0)[0] == ECF_FILTER_ID
 
 
 def _layout(path: Path) -> str | None:
@@ -132,10 +143,15 @@ class PropheseeHdf5Reader(_Hdf5Reader):
 
     def __init__(self, path: str | Path, settings: ReaderSettings | None = None) -> None:
         super().__init__(path, settings)
-        self._cd = self._dataset("CD/events")
+        cd = self._file.get("CD/events")
+        self._ecf = isinstance(cd, h5py.Dataset) and _ecf_only(cd)
+        self._cd = cd if self._ecf else self._dataset("CD/events")
         names = self._cd.dtype.names or ()
         if not set("xypt") <= set(names):
             raise DecodeError(f"{self.path}: /CD/events has fields {names}, expected x, y, p, t")
+        if self._ecf and (self._cd.dtype != ECF_EVENT_DTYPE or self._cd.chunks is None):
+            raise DecodeError(f"{self.path}: /CD/events is ECF-compressed but its record type {self._cd.dtype} "
+                              f"is not ECF's EventCD {ECF_EVENT_DTYPE}")
         self._trig = self._dataset("EXT_TRIGGER/events") if "EXT_TRIGGER/events" in self._file else None
         self._width, self._height = self._geometry()
 
@@ -163,21 +179,51 @@ class PropheseeHdf5Reader(_Hdf5Reader):
             raise DecodeError(f"{self.path}: /EXT_TRIGGER/events t decreases")
         return Triggers.from_arrays(t, rec["id"], rec["p"] > 0)
 
-    def chunks(self) -> Iterator[tuple[Events, Triggers]]:
-        triggers = self._triggers()
+    def _records(self) -> Iterator[tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """``(i0, i1, t, x, y, p)`` of consecutive runs of /CD/events."""
         n = self._cd.shape[0]
+        if self._ecf:
+            yield from self._ecf_records(n)
+            return
         step = max(1, self.settings.chunk_bytes // self._cd.dtype.itemsize)
-        t_prev, k_trig = None, 0
         for i0 in range(0, n, step):
             i1 = min(n, i0 + step)
             rec = self._read(self._cd, i0, i1)
-            t = rec["t"].astype(np.int64)
+            yield i0, i1, rec["t"].astype(np.int64), rec["x"], rec["y"], rec["p"]
+
+    def _ecf_records(self, n: int):
+        """The ECF chunks of /CD/events, read raw in order and decoded by :func:`evproc.io.ecf.decode_chunk`."""
+        size = self._cd.chunks[0]
+        for k, i0 in enumerate(range(0, n, size)):
+            i1 = min(n, i0 + size)
+            where = f"{self.path}: /CD/events chunk {k} (events {i0}..{i1 - 1})"
+            try:
+                mask, data = self._cd.id.read_direct_chunk((i0,))
+            except (OSError, KeyError, ValueError) as exc:
+                raise DecodeError(f"{where} cannot be read ({exc})") from None
+            if mask & 1:  # the filter was skipped for this chunk: plain records
+                rec = np.frombuffer(data, ECF_EVENT_DTYPE, count=i1 - i0)
+                yield i0, i1, rec["t"].astype(np.int64), rec["x"], rec["y"], rec["p"]
+                continue
+            t, x, y, p, got, err, offset = ecf.decode_chunk(np.frombuffer(data, np.uint8))
+            if err:
+                raise DecodeError(f"{where}: the ECF buffer {ecf.describe(int(err))} at byte {int(offset)}")
+            if got < i1 - i0:
+                raise DecodeError(f"{where}: the ECF buffer holds {int(got)} events, the dataset {i1 - i0}")
+            m = i1 - i0
+            yield i0, i1, t[:m], x[:m], y[:m], p[:m]
+
+    def chunks(self) -> Iterator[tuple[Events, Triggers]]:
+        triggers = self._triggers()
+        n = self._cd.shape[0]
+        t_prev, k_trig = None, 0
+        for i0, i1, t, x, y, p in self._records():
             self._check_monotonic(t, t_prev, i0)
             t_prev = int(t[-1])
             # Hand out the triggers up to this chunk's last event with it, the rest at the end.
             k_end = len(triggers) if i1 == n else int(np.searchsorted(triggers.t, t_prev, side="right"))
             tr = Triggers(triggers.t[k_trig:k_end], triggers.id[k_trig:k_end], triggers.value[k_trig:k_end])
             k_trig = k_end
-            yield Events.from_arrays(t, rec["x"], rec["y"], rec["p"] > 0), tr
+            yield Events.from_arrays(t, x, y, p > 0), tr
         if n == 0 and len(triggers):
             yield Events.empty(), triggers

@@ -86,7 +86,9 @@ def test_ecf_missing_is_named(tmp_path, rng):
 
     path = write_prophesee(tmp_path / "ecf.hdf5", events, Triggers.empty(), 640, 480, ecf_flag=True)
     assert not h5py.h5z.filter_avail(ECF_FILTER_ID)
-    with pytest.raises(DecodeError, match=r"ecf\.hdf5: /CD/events is ECF-compressed: ECF codec not available, install"):
+    # 14-byte packed records cannot be ECF's 16-byte EventCD: named, not misread (readable ECF files,
+    # the plugin-missing message for ECF behind other filters: tests/io/test_ecf.py).
+    with pytest.raises(DecodeError, match=r"ecf\.hdf5: /CD/events is ECF-compressed but its record type"):
         PropheseeHdf5Reader(path)
 
 
