@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -118,13 +119,13 @@ class BagEventReader(EventReader):
             if msg.encoding not in ENCODINGS:
                 raise DecodeError(f"{self.path}: topic {self._topic.topic} message {index}: EventPacket encoding "
                                   f"{msg.encoding!r} is not one evproc decodes ({', '.join(ENCODINGS)})")
-            return _Summary(msg.encoding, msg.width, msg.height, msg.header.frame_id)
+            return _Summary(msg.encoding, int(msg.width), int(msg.height), str(msg.header.frame_id))
         try:
             _, width, height, *_ = bag_codecs.parse_event_array(raw, self._bag.ros_version)
         except bag_codecs.ArrayLayoutError as exc:
             raise DecodeError(f"{self.path}: topic {self._topic.topic} message {index} is not a "
                               f"{self._topic.msgtype} ({exc})") from None
-        return _Summary("event_array", width, height, "")
+        return _Summary("event_array", int(width), int(height), "")
 
     # -- streaming ---------------------------------------------------------------------------
 
@@ -199,6 +200,7 @@ class BagEventReader(EventReader):
                     m = 0
                 self._account(counters, index, stamp_ns)
                 if err:
+                    # The RAW reader's wording; its describer reads only the code, word, state and geometry.
                     what = Evt3Reader._describe(self, int(err), int(words[pos]), state, width, height) if evt3 \
                         else _describe_cmp(int(err), int(words[pos]), state, width, height)
                     raise DecodeError(f"{self._where(index, stamp_ns)}: {what} at byte {2 * pos} of its "
@@ -307,11 +309,13 @@ class BagEventReader(EventReader):
         self._bag.close()
 
 
-class _Summary:
+class _Summary(NamedTuple):
     """What the first message says about the topic."""
 
-    def __init__(self, encoding: str, width: int, height: int, frame_id: str) -> None:
-        self.encoding, self.width, self.height, self.frame_id = encoding, int(width), int(height), str(frame_id)
+    encoding: str
+    width: int
+    height: int
+    frame_id: str
 
 
 class _Batch:
