@@ -253,3 +253,26 @@ def test_cli_one_line_and_topic_flag(tmp_path, rng):
     out = subprocess.run(cmd + ["--topic", "/b/cd_events_buffer"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert zarr.open_group(tmp_path / "s.zarr", mode="r").attrs["source_header"]["ros_topic"] == "/b/cd_events_buffer"
+
+
+def test_a_different_layout_under_a_known_name_is_refused(tmp_path, rng):
+    """A bag whose dvs_msgs/EventArray has another field order (as some converters write it) has
+    another md5 than rpg_dvs_ros's 5e8beee5...: decoding it by rpg's layout would be garbage."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    ts.register(get_types_from_msg("uint16 x\nuint16 y\ntime ts\nbool polarity\n", "dvs_msgs/msg/Event"))
+    ts.register(get_types_from_msg("Header header\nEvent[] events\nuint32 height\nuint32 width\n",
+                                   "dvs_msgs/msg/EventArray"))
+    other_md5 = ts.generate_msgdef("dvs_msgs/msg/EventArray")[1]
+    T = ts.types
+    msg = T["dvs_msgs/msg/EventArray"](
+        header=T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id=""),
+        events=[], height=480, width=640)
+    from rosbags.rosbag1 import Writer as Writer1
+    with Writer1(tmp_path / "other.bag") as w:
+        conn = w.add_connection("/dvs/events", "dvs_msgs/msg/EventArray", typestore=ts)
+        w.write(conn, 10**9, ts.serialize_ros1(msg, "dvs_msgs/msg/EventArray"))
+    with pytest.raises(DecodeError, match=f"topic /dvs/events: the bag's dvs_msgs/msg/EventArray has digest "
+                                          f"{other_md5}, .* has 5e8beee5a6c107e504c2e78903c224b8"):
+        ingest([tmp_path / "other.bag"], tmp_path / "s.zarr", progress=False)
