@@ -80,7 +80,7 @@ def _rates(n: int, t_first: int | None, t_last: int | None, peak_per_bin: int) -
 def info(path: str | Path, *, settings: ReaderSettings | None = None) -> InfoResult:
     """Summarize a store directory or any readable raw recording."""
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir() and not (path / "metadata.yaml").is_file():  # a ROS 2 bag is a folder too
         return _store_info(path)
     return _file_info(path, settings)
 

@@ -108,3 +108,10 @@ def test_ground_truth_reader_on_an_event_mcap_names_the_types_in_one_line():
         msg = str(info.value)
         assert "\n" not in msg and len(msg) < 400 and "IDL" not in msg and "module" not in msg
         assert "/event_camera/events (event_camera_msgs/msg/EventPacket" in msg
+
+
+def test_info_reads_a_bag_folder():
+    from evproc.info import info
+
+    result = info(BAGS / "test_events_2")
+    assert (result.kind, result.n_events, result.width, result.height) == ("rosbag", 571_266, 346, 260)
