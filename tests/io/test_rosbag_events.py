@@ -276,3 +276,17 @@ def test_a_different_layout_under_a_known_name_is_refused(tmp_path, rng):
     with pytest.raises(DecodeError, match=f"topic /dvs/events: the bag's dvs_msgs/msg/EventArray has digest "
                                           f"{other_md5}, .* has 5e8beee5a6c107e504c2e78903c224b8"):
         ingest([tmp_path / "other.bag"], tmp_path / "s.zarr", progress=False)
+
+
+def test_messages_without_geometry_need_the_flag(tmp_path, rng):
+    ts = typestore(False)
+    msgtype = "dvs_msgs/msg/EventArray"
+    t_ns, x, y, p = random_events(rng, 100, T0_NS, width=300, height=200)
+    msg = event_array(ts, msgtype, T0_NS, t_ns, x, y, p, width=0, height=0)
+    bag = write_bag(tmp_path / "b", "sqlite3", {"/dvs/events": (msgtype, [(T0_NS, msg)])})
+    with pytest.raises(DecodeError, match="does not state the sensor geometry.*--geometry"):
+        ingest([bag], tmp_path / "s.zarr", progress=False)
+    g = _ingest(bag, tmp_path, geometry=(346, 260))
+    assert (g.attrs["width"], g.attrs["height"], g.attrs["n_events"]) == (346, 260, 100)
+    with pytest.raises(DecodeError, match="outside the 100x100 px sensor"):
+        ingest([bag], tmp_path / "t.zarr", progress=False, geometry=(100, 100))
