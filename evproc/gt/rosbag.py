@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from evproc.errors import GroundTruthError
-from evproc.gt.trajectory import GeodeticTrack, Trajectory, sort_unique
+from evproc.gt.textrows import first_of_repeats
+from evproc.gt.trajectory import GeodeticTrack, Trajectory
 from evproc.io.bag import open_bag
 
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
@@ -44,18 +45,22 @@ def read_bag(path: str | Path, *, topic: str | None = None, frame: str = "") -> 
     if not msgs:
         raise GroundTruthError(f"{path}: topic {topics[0]} has no messages")
     t = np.array([_stamp_s(m) for m in msgs])
+    # Header stamps in bag order: a repeated stamp keeps its first message (counted), a stamp going
+    # back names both messages (1-based, in the topic's bag order), as the text readers do.
+    msg_no = np.arange(1, t.size + 1)
     if msgtype == NAVSATFIX:
         status = np.array([m.status.status for m in msgs], dtype=np.int16)
         fix = status >= 0
         vals = np.array([(m.latitude, m.longitude, m.altitude) for m in msgs]).reshape(-1, 3)
-        t, vals, status = t[fix], vals[fix], status[fix]
+        t, vals, status, msg_no = t[fix], vals[fix], status[fix], msg_no[fix]
         if t.size == 0:
             raise GroundTruthError(f"{path}: topic {topics[0]} has no NavSatFix with a fix")
-        idx = sort_unique(t)
+        idx, repeated = first_of_repeats(t, msg_no, f"{path} {topics[0]}", row="message")
         # NavSatFix altitude is above the WGS84 ellipsoid (REP 145); status is 0 fix, 1 SBAS, 2 GBAS.
-        return GeodeticTrack(t[idx], vals[idx, 0], vals[idx, 1], vals[idx, 2], status[idx])
+        return GeodeticTrack(t[idx], vals[idx, 0], vals[idx, 1], vals[idx, 2], status[idx], repeated_times=repeated)
     poses = [m.pose.pose if hasattr(m.pose, "pose") else m.pose for m in msgs]
     vals = np.array([(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
                       p.orientation.z, p.orientation.w) for p in poses]).reshape(-1, 7)
-    idx = sort_unique(t)
-    return Trajectory(t[idx], vals[idx, :3], vals[idx, 3:], frame=frame or msgs[0].header.frame_id)
+    idx, repeated = first_of_repeats(t, msg_no, f"{path} {topics[0]}", row="message")
+    return Trajectory(t[idx], vals[idx, :3], vals[idx, 3:], frame=frame or msgs[0].header.frame_id,
+                      repeated_times=repeated)

@@ -75,21 +75,22 @@ def numeric(rows: Rows, path: Path, what: str, columns: range | tuple[int, ...],
         raise
 
 
-def first_of_repeats(t: np.ndarray, line_no: np.ndarray, path: Path) -> tuple[np.ndarray, int]:
+def first_of_repeats(t: np.ndarray, line_no: np.ndarray, path: Path, *,
+                     row: str = "line") -> tuple[np.ndarray, int]:
     """Mask keeping the first row of each repeated time ``t (N,)`` (float s or integer ns), and the count dropped.
 
     ``t`` must be non-decreasing in file order: a time earlier than the row before is an error
-    that names both lines.
+    that names both rows (``row`` says what a row is: a file's line, a bag's message).
     """
     if t.size and not np.all(np.isfinite(t)):
         i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise GroundTruthError(f"{path}: line {line_no[i]}: time is not a finite number")
+        raise GroundTruthError(f"{path}: {row} {line_no[i]}: time is not a finite number")
     d = np.diff(t)
     back = np.flatnonzero(d < 0)
     if back.size:
         i = int(back[0]) + 1
-        raise GroundTruthError(f"{path}: line {line_no[i]}: time {t[i].item()!r} is earlier than "
-                               f"{t[i - 1].item()!r} on line {line_no[i - 1]} (times must not decrease)")
+        raise GroundTruthError(f"{path}: {row} {line_no[i]}: time {t[i].item()!r} is earlier than "
+                               f"{t[i - 1].item()!r} on {row} {line_no[i - 1]} (times must not decrease)")
     keep = np.ones(t.size, bool)
     keep[1:] = d > 0
     return keep, int(t.size - np.count_nonzero(keep))

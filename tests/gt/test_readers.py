@@ -136,6 +136,27 @@ def test_navsatfix_bags(tmp_path, rng, kind):
         read_bag(path, topic="/nope")
 
 
+
+def _navsat_bag(path, stamps):
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    msgtype = "sensor_msgs/msg/NavSatFix"
+    with Writer2(path, version=9) as w:
+        conn = w.add_connection("/fix", msgtype, typestore=ts)
+        for k, t in enumerate(stamps):
+            msg = _navsat(ts, False, t, 59 + k * 1e-5, 18.0, 40.0, 2)
+            w.write(conn, int(1.7e9 * 1e9) + k * 1_000_000, ts.serialize_cdr(msg, msgtype))
+
+
+def test_bag_repeated_stamps_keep_the_first_and_decreasing_stamps_are_an_error(tmp_path):
+    t = 1.7e9 + np.array([0.0, 0.2, 0.2, 0.4, 0.6, 0.6, 0.8])
+    _navsat_bag(tmp_path / "rep", t)
+    track = read_bag(tmp_path / "rep")
+    assert track.repeated_times == 2 and len(track) == 5
+    np.testing.assert_allclose(track.lat_deg, 59 + np.array([0, 1, 3, 4, 6]) * 1e-5, atol=1e-12)
+    _navsat_bag(tmp_path / "back", 1.7e9 + np.array([0.0, 0.2, 0.1, 0.4]))
+    with pytest.raises(GroundTruthError, match=r"/fix: message 3: time .* is earlier than .* on message 2"):
+        read_bag(tmp_path / "back")
+
 def test_pose_and_odometry_bags(tmp_path, rng):
     ts = get_typestore(Stores.ROS2_HUMBLE)
     n = 15
