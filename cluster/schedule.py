@@ -3,11 +3,13 @@
 A chunk function maps one :class:`~evproc.cluster.partition.Chunk` to a table: a
 ``dict[str, np.ndarray]`` of equal-length columns (numeric or fixed-width strings). Each
 finished table is written by the client, atomically (temporary file + ``os.replace``), to
-``OUT/chunks/chunk-<index>.npz``; a restarted run with the same job key skips the chunks
-whose file exists, and a run with another job key starts afresh. Failed tasks are retried
-(``retries``), lost workers are rescheduled by dask. :func:`merge_tables` concatenates
-tables in chunk order, so the merged result is independent of completion order, chunking
-and worker count.
+``OUT/chunks/chunk-<index>-<t0_us>-<t1_us>-<job key>.npz``: named by its job and time range, so
+a resume can only ever find its own job's chunks. A restarted run with the same job key skips
+the chunks whose file loads (one that does not is recomputed), and a run with another job key
+starts afresh. Failed tasks are retried (``retries``), lost workers are rescheduled by dask; an
+:class:`~evproc.errors.EvprocError` (damaged input, bad settings) is not transient and fails
+the run at once. :func:`merge_tables` concatenates tables in chunk order, so the merged result
+is independent of completion order, chunking and worker count.
 """
 
 from __future__ import annotations
@@ -15,9 +17,12 @@ from __future__ import annotations
 import importlib.util
 import io
 import json
+import math
 import os
+import re
 import sys
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,13 +34,17 @@ from tqdm import tqdm
 
 from evproc.cluster.partition import Chunk
 from evproc.cluster.workers import PinCpus, WorkerSettings, check_start_method, dask_config, worker_environment
-from evproc.errors import ClusterError
+from evproc.errors import ClusterError, EvprocError
 from evproc.fileio import atomic_write_bytes
 
 Table = dict[str, np.ndarray]
 ChunkFn = Callable[[Chunk], Table]
 
 _JOB_FILE = "job.json"
+_KEY_CHARS = 16
+"""Leading hex digits of the job key in chunk file names and dask task keys."""
+SCHEDULER_SCHEMES = ("tcp", "tls", "inproc", "ucx")
+"""Address schemes of dask's communication backends."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +68,46 @@ class ScheduleSettings:
     connect_timeout_s: float = 30.0
     """Time to wait for a remote scheduler and its first worker, s."""
 
+    def __post_init__(self) -> None:
+        if self.scheduler is not None:
+            check_scheduler_address(self.scheduler)
+        if self.n_workers is not None and (not isinstance(self.n_workers, int) or self.n_workers < 0):
+            raise ClusterError(f"schedule: n_workers must be a non-negative integer, got {self.n_workers!r}")
+        if not isinstance(self.retries, int) or self.retries < 0:
+            raise ClusterError(f"schedule: retries must be a non-negative integer, got {self.retries!r}")
+        if not isinstance(self.dashboard_port, int) or not 0 <= self.dashboard_port <= 65535:
+            raise ClusterError(f"schedule: dashboard_port must be in 0..65535, got {self.dashboard_port!r}")
+        if not (isinstance(self.connect_timeout_s, (int, float)) and math.isfinite(self.connect_timeout_s)
+                and self.connect_timeout_s > 0):
+            raise ClusterError(f"schedule: connect_timeout_s must be a finite number > 0 s, "
+                               f"got {self.connect_timeout_s!r}")
+
+
+def check_scheduler_address(address: str) -> None:
+    """ClusterError unless ``address`` is SCHEME://HOST:PORT (port 1..65535) or inproc://..., checked
+    before anything connects (an impossible port used to wait out connect_timeout_s)."""
+    hint = "give SCHEME://HOST:PORT, e.g. tcp://127.0.0.1:8786"
+    if not isinstance(address, str):
+        raise ClusterError(f"schedule: scheduler address must be a string, got {address!r}")
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        raise ClusterError(f"schedule: scheduler address {address!r} has no scheme; {hint}")
+    if scheme not in SCHEDULER_SCHEMES:
+        raise ClusterError(f"schedule: scheduler address {address!r}: scheme {scheme!r} is not one of dask's "
+                           f"{', '.join(SCHEDULER_SCHEMES)}; {hint}")
+    if scheme == "inproc":
+        if not rest:
+            raise ClusterError(f"schedule: scheduler address {address!r} names no in-process scheduler")
+        return
+    m = re.fullmatch(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?)(?::(?P<port>.*))?",
+                     rest)
+    if m is None:
+        raise ClusterError(f"schedule: scheduler address {address!r} has no valid host; {hint}")
+    port = m["port"]
+    if port is None or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ClusterError(f"schedule: scheduler address {address!r}: port "
+                           f"{'missing' if port is None else repr(port)} is not in 1..65535; {hint}")
+
 
 @dataclass(frozen=True)
 class ScheduleResult:
@@ -80,17 +129,19 @@ class ScheduleResult:
     """Chunk files in chunk order."""
 
 
-def chunk_path(chunks_dir: Path, chunk: Chunk) -> Path:
-    return chunks_dir / f"chunk-{chunk.index:06d}.npz"
+def chunk_path(chunks_dir: Path, chunk: Chunk, job_key: str) -> Path:
+    """``chunk-<index>-<t0_us>-<t1_us>-<job key>.npz``: only this job's chunk has this name."""
+    return chunks_dir / f"chunk-{chunk.index:06d}-{chunk.t0_us}-{chunk.t1_us}-{job_key[:_KEY_CHARS]}.npz"
 
 
-def prepare_chunks_dir(out_dir: Path, job_key: str) -> Path:
-    """Create ``out_dir/chunks``; clear finished chunks if they belong to another job."""
+def prepare_chunks_dir(out_dir: Path, job_key: str, *, fresh: bool = False) -> Path:
+    """Create ``out_dir/chunks``; clear finished chunks if they belong to another job (or all of them
+    with ``fresh``) and the temporary files of a killed run."""
     chunks_dir = Path(out_dir) / "chunks"
     chunks_dir.mkdir(parents=True, exist_ok=True)
     job_file = chunks_dir / _JOB_FILE
     previous = None
-    if job_file.exists():
+    if job_file.exists() and not fresh:
         try:
             previous = json.loads(job_file.read_text()).get("job_key")
         except (ValueError, AttributeError):
@@ -102,6 +153,19 @@ def prepare_chunks_dir(out_dir: Path, job_key: str) -> Path:
     for tmp in chunks_dir.glob(".tmp-*"):
         tmp.unlink()
     return chunks_dir
+
+
+def _finished(path: Path, say: Callable[[str], None]) -> bool:
+    """Whether a chunk file of an earlier run exists and loads; one that does not is deleted (and said)."""
+    if not path.exists():
+        return False
+    try:
+        read_table(path)
+        return True
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        say(f"{path}: chunk file of an earlier run does not load ({type(exc).__name__}: {exc}); recomputing it")
+        path.unlink()
+        return False
 
 
 def write_table(path: Path, table: Table) -> None:
@@ -138,15 +202,15 @@ def run_chunks(
     job_key: str,
     settings: ScheduleSettings | None = None,
     log: Callable[[str], None] | None = None,
+    fresh: bool = False,
 ) -> ScheduleResult:
-    """Run ``fn`` on every unfinished chunk and write its table; see the module docstring."""
+    """Run ``fn`` on every unfinished chunk and write its table; see the module docstring.
+    ``fresh``: discard every finished chunk first (``--overwrite``)."""
     s = settings or ScheduleSettings()
-    if not isinstance(s.retries, int) or s.retries < 0:
-        raise ClusterError(f"schedule: retries must be a non-negative integer, got {s.retries!r}")
     say = log or (lambda msg: print(msg, file=sys.stderr))
     start = time.perf_counter()
-    chunks_dir = prepare_chunks_dir(Path(out_dir), job_key)
-    todo = [c for c in chunks if not chunk_path(chunks_dir, c).exists()]
+    chunks_dir = prepare_chunks_dir(Path(out_dir), job_key, fresh=fresh)
+    todo = [c for c in chunks if not _finished(chunk_path(chunks_dir, c, job_key), say)]
     n_skipped = len(chunks) - len(todo)
     if n_skipped:
         say(f"resuming: {n_skipped} of {len(chunks)} chunks already finished")
@@ -155,7 +219,7 @@ def run_chunks(
     try:
         if s.scheduler is None and s.n_workers == 0:
             where, dashboard = "in-process", None
-            _run_in_process(fn, todo, chunks_dir, s.retries, bar)
+            _run_in_process(fn, todo, chunks_dir, job_key, s.retries, bar)
         else:
             where, dashboard = _run_distributed(fn, todo, chunks_dir, job_key, s, bar, say)
     finally:
@@ -163,23 +227,26 @@ def run_chunks(
     return ScheduleResult(
         n_chunks=len(chunks), n_computed=len(todo), n_skipped=n_skipped,
         seconds=time.perf_counter() - start, where=where, dashboard=dashboard,
-        paths=tuple(chunk_path(chunks_dir, c) for c in chunks),
+        paths=tuple(chunk_path(chunks_dir, c, job_key) for c in chunks),
     )
 
 
-def _run_in_process(fn: ChunkFn, todo: Sequence[Chunk], chunks_dir: Path, retries: int, bar: tqdm) -> None:
+def _run_in_process(fn: ChunkFn, todo: Sequence[Chunk], chunks_dir: Path, job_key: str, retries: int,
+                    bar: tqdm) -> None:
     for chunk in todo:
         for attempt in range(retries + 1):
             try:
                 table = fn(chunk)
                 break
-            except Exception as exc:  # a task failure of any kind is retried like dask does
+            except EvprocError:  # damaged input or bad settings: the same again on every try
+                raise
+            except Exception as exc:  # any other task failure is retried
                 if attempt == retries:
                     raise ClusterError(
                         f"schedule: chunk {chunk.index} [{chunk.t0_us}, {chunk.t1_us}) us failed after "
                         f"{retries + 1} tries: {type(exc).__name__}: {exc}"
                     ) from exc
-        write_table(chunk_path(chunks_dir, chunk), table)
+        write_table(chunk_path(chunks_dir, chunk, job_key), table)
         bar.update(1)
 
 
@@ -188,8 +255,6 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
     cluster = None
     if s.scheduler is None:
         n = s.n_workers if s.n_workers is not None else (os.cpu_count() or 1)
-        if not isinstance(n, int) or n < 0:
-            raise ClusterError(f"schedule: n_workers must be a non-negative integer, got {n!r}")
         with dask.config.set(dask_config(s.worker)):
             cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host=s.host,
@@ -227,21 +292,33 @@ def _dashboard(client: Client) -> str | None:
 
 
 def _submit_and_collect(client, fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar) -> None:
-    tag = job_key[:16]
-    futures = {
-        client.submit(fn, c, key=f"evproc-chunk-{tag}-{c.index:06d}", retries=s.retries, pure=False): c
-        for c in todo
-    }
-    for fut in as_completed(futures):
-        chunk = futures[fut]
+    # Retried here, not by dask (its `retries` would resubmit an EvprocError too): a damaged chunk
+    # file or a bad setting fails the same way on every try, so it ends the run at once.
+    tag = job_key[:_KEY_CHARS]
+
+    def submit(chunk: Chunk, attempt: int):
+        return client.submit(fn, chunk, key=f"evproc-chunk-{tag}-{chunk.index:06d}-{attempt}", pure=False)
+
+    futures = {submit(c, 0): (c, 0) for c in todo}
+    pending = as_completed(futures)
+    for fut in pending:
+        chunk, attempt = futures.pop(fut)
         if fut.status != "finished":
             exc = fut.exception()
+            if not isinstance(exc, EvprocError) and attempt < s.retries:
+                retry = submit(chunk, attempt + 1)
+                futures[retry] = (chunk, attempt + 1)
+                pending.add(retry)
+                fut.release()
+                continue
             for other in futures:
                 other.cancel()
+            if isinstance(exc, EvprocError):
+                raise exc
             raise ClusterError(
                 f"schedule: chunk {chunk.index} [{chunk.t0_us}, {chunk.t1_us}) us failed after "
-                f"{s.retries + 1} tries: {type(exc).__name__}: {exc}"
+                f"{attempt + 1} tries: {type(exc).__name__}: {exc}"
             ) from exc
-        write_table(chunk_path(chunks_dir, chunk), fut.result())
+        write_table(chunk_path(chunks_dir, chunk, job_key), fut.result())
         fut.release()
         bar.update(1)

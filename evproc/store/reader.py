@@ -8,74 +8,20 @@ one window plus halos plus one chunk in memory.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import zarr
-from numcodecs import blosc
-from zarr.codecs import BloscCodec, BytesCodec
-from zarr.core.chunk_key_encodings import DefaultChunkKeyEncoding
 
 from evproc.errors import StoreError, StoreIncompleteError
 from evproc.events import Events, Triggers
+from evproc.store.chunks import ChunkColumn
 from evproc.store.settings import STORE_VERSION
 from evproc.store.writer import MS_US
 
 _COLUMNS = ("t", "x", "y", "p")
-
-
-class _Column:
-    """One 1-D store array, read by whole chunk files as the writer writes them.
-
-    A chunk of a plain ``bytes`` + ``blosc`` array (the store's layout, docs/store.md) is one file
-    holding one blosc frame; reading the file and decompressing it with numcodecs (straight into
-    the output where a whole chunk is wanted) costs ~2/3 of the CPU of zarr's async codec pipeline
-    for the same bytes (docs/store.md "How evproc reads it"). Any other layout (sharding, other
-    codecs or key encoding, big-endian) reads through zarr.
-    """
-
-    def __init__(self, arr: zarr.Array, folder: Path) -> None:
-        self.arr, self.folder = arr, folder
-        self.shape, self.chunks, self.dtype = arr.shape, arr.chunks, np.dtype(arr.dtype)
-        meta = arr.metadata
-        codecs = getattr(meta, "codecs", ())
-        self.direct = (len(self.shape) == 1 and len(codecs) == 2 and isinstance(codecs[0], BytesCodec)
-                       and isinstance(codecs[1], BloscCodec) and sys.byteorder == "little"
-                       and (codecs[0].endian is None or codecs[0].endian.value == "little")
-                       and isinstance(meta.chunk_key_encoding, DefaultChunkKeyEncoding))
-        self._meta = meta
-
-    def __getitem__(self, sl: slice) -> np.ndarray:
-        i0, i1, _ = sl.indices(self.shape[0])
-        if not self.direct:
-            return np.asarray(self.arr[i0:i1])
-        out = np.empty(max(i1 - i0, 0), self.dtype)
-        c = self.chunks[0]
-        for ci in range(i0 // c, (i1 - 1) // c + 1) if i1 > i0 else ():
-            a, b = max(i0, ci * c), min(i1, (ci + 1) * c)
-            dst = out[a - i0 : b - i0]
-            path = self.folder / self._meta.encode_chunk_key((ci,))
-            try:
-                frame = path.read_bytes()
-            except FileNotFoundError:  # never written: the fill value (zarr's rule)
-                dst[:] = self._meta.fill_value
-                continue
-            try:
-                if b - a == c:
-                    # Blosc frame header: bytes 4-7 are the uncompressed size (little-endian).
-                    nbytes = int.from_bytes(frame[4:8], "little") if len(frame) >= 16 else -1
-                    if nbytes != dst.nbytes:
-                        raise ValueError(f"frame holds {nbytes} bytes, a chunk is {dst.nbytes}")
-                    blosc.decompress(frame, dst)
-                else:
-                    full = np.frombuffer(blosc.decompress(frame), self.dtype)
-                    dst[:] = full[a - ci * c : b - ci * c]
-            except (RuntimeError, ValueError) as exc:
-                raise StoreError(f"{path}: corrupt chunk ({exc})") from exc
-        return out
 
 
 @dataclass(frozen=True)
@@ -116,28 +62,55 @@ class EventStore:
             raise StoreError(f"{self.path}: store version {self.attrs['evproc_store_version']} "
                              f"is not supported (this evproc reads {STORE_VERSION})")
         try:
-            self._ev = {c: _Column(group[f"events/{c}"], self.path / "events" / c) for c in _COLUMNS}
-            self._tr = {c: group[f"triggers/{c}"] for c in ("t", "id", "value")}
-            self._ms_array = group["index/ms_to_idx"]
+            self.width = int(self.attrs["width"])
+            self.height = int(self.attrs["height"])
+            self.n_events = int(self.attrs["n_events"])
+            self.t_first_us = None if self.attrs["t_first_us"] is None else int(self.attrs["t_first_us"])
+            self.t_last_us = None if self.attrs["t_last_us"] is None else int(self.attrs["t_last_us"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StoreError(f"{self.path}: store attributes are damaged ({type(exc).__name__}: {exc})") from None
+        limits = {"x": self.width - 1, "y": self.height - 1, "p": 1}
+        try:
+            self._ev = {c: self._column(group, f"events/{c}", max_value=limits.get(c), non_decreasing=c == "t")
+                        for c in _COLUMNS}
+            self._tr = {c: self._column(group, f"triggers/{c}", max_value=1 if c == "value" else None,
+                                        non_decreasing=c == "t") for c in ("t", "id", "value")}
+            self._ms_array = self._column(group, "index/ms_to_idx", max_value=self.n_events, non_decreasing=True)
         except KeyError as exc:
             raise StoreError(f"{self.path}: store lacks array {exc}") from exc
-        self.width = int(self.attrs["width"])
-        self.height = int(self.attrs["height"])
-        self.n_events = int(self.attrs["n_events"])
-        self.t_first_us = None if self.attrs["t_first_us"] is None else int(self.attrs["t_first_us"])
-        self.t_last_us = None if self.attrs["t_last_us"] is None else int(self.attrs["t_last_us"])
         for c, arr in self._ev.items():
             if arr.shape != (self.n_events,):
                 raise StoreError(f"{self.path}: events/{c} has {arr.shape[0]} entries, attrs say {self.n_events}")
+        n_ms = 0 if self.n_events == 0 else (self.t_last_us - self.t_first_us) // MS_US + 1
+        if self._ms_array.shape != (n_ms,):
+            raise StoreError(f"{self.path}: index/ms_to_idx has {self._ms_array.shape[0]} entries, the events' "
+                             f"time span needs {n_ms}")
+        for column in self.columns():
+            column.check_files()  # a missing chunk would read as zeros: refuse before anything reads
         self.chunk_events = int(self._ev["t"].chunks[0])
         self._ms: np.ndarray | None = None
         self._t_cache: tuple[tuple[int, np.ndarray], ...] = ()
+
+    def _column(self, group: zarr.Group, name: str, **checks) -> ChunkColumn:
+        return ChunkColumn(group[name], self.path / name, name, **checks)
+
+    def columns(self) -> tuple[ChunkColumn, ...]:
+        """Every array of the store (events, triggers, index), as checked chunk readers."""
+        return (*self._ev.values(), *self._tr.values(), self._ms_array)
+
+    @property
+    def checksummed(self) -> bool:
+        """Whether every array carries crc32c checksums (False: written before checksums, unverified)."""
+        return all(c.checksummed for c in self.columns())
 
     @property
     def ms_to_idx(self) -> np.ndarray:
         """(K,) int64: entry k is the first index with t >= t_first_us + k*1000 (loaded once)."""
         if self._ms is None:
             self._ms = np.asarray(self._ms_array[:], np.int64)
+            if self._ms.size and self._ms[0] != 0:
+                raise StoreError(f"{self._ms_array.chunk_file(0)}: index/ms_to_idx[0] is {self._ms[0]}, not 0; "
+                                 "the store is damaged; re-ingest it from its source")
         return self._ms
 
     def _t_chunk(self, ci: int) -> np.ndarray:
@@ -219,7 +192,7 @@ class EventStore:
 
     def triggers(self) -> Triggers:
         """All external triggers, shapes (M,)."""
-        return Triggers(*(np.asarray(self._tr[c][:]) for c in ("t", "id", "value")))
+        return Triggers(*(self._tr[c][:] for c in ("t", "id", "value")))
 
     def iter_windows(self, window_us: int, *, halo_us: int = 0, t_start_us: int | None = None,
                      t_end_us: int | None = None) -> Iterator[Window]:

@@ -31,6 +31,9 @@ class StoreSettings:
     chunk_writes: str = "direct"
     """'zarr': chunks go through zarr's array writes; 'direct': unsharded chunks are blosc-encoded
     by the writer and saved under their zarr chunk keys (same content, ~30 % less write CPU)."""
+    checksums: bool = True
+    """Append zarr v3's ``crc32c`` codec after blosc to every array, so every read verifies each
+    chunk file (False writes the layout of stores before checksums, readable but unverified)."""
 
     def __post_init__(self) -> None:
         for name in ("chunk_events", "shard_chunks", "ms_index_chunk", "trigger_chunk", "in_flight_chunks"):

@@ -19,10 +19,11 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
+import google_crc32c
 import numpy as np
 import zarr
 from numcodecs import Blosc
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.storage import LocalStore
 
 from evproc.errors import StoreError
@@ -64,10 +65,10 @@ _SHUFFLE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}
 class _DirectChunks:
     """Encodes whole chunks of an unsharded array itself and writes them as the array's chunk files.
 
-    The codec (``bytes`` little-endian, then blosc) is read back from the array's own metadata and
-    the file name from its chunk key encoding, so plain zarr reads exactly what it would have
-    written; only zarr's per-chunk overhead (buffer copies, event-loop hops: ~30 % of the
-    write's CPU time) is skipped. The array's shape is set once, at the end.
+    The codecs (``bytes`` little-endian, blosc, then ``crc32c``) are read back from the array's own
+    metadata and the file name from its chunk key encoding, so plain zarr reads exactly what it
+    would have written; only zarr's per-chunk overhead (buffer copies, event-loop hops: ~30 % of
+    the write's CPU time) is skipped. The array's shape is set once, at the end.
     """
 
     def __init__(self, array: zarr.Array) -> None:
@@ -78,6 +79,7 @@ class _DirectChunks:
         (blosc,) = [c.to_dict()["configuration"] for c in array.metadata.codecs if c.to_dict()["name"] == "blosc"]
         self._codec = Blosc(cname=blosc["cname"], clevel=blosc["clevel"], shuffle=_SHUFFLE[blosc["shuffle"]],
                             blocksize=blosc["blocksize"], typesize=blosc["typesize"])
+        self._crc32c = any(c.to_dict()["name"] == "crc32c" for c in array.metadata.codecs)
         self._root = Path(store.root) / array.path
         self._dirs: set[Path] = set()
 
@@ -86,7 +88,11 @@ class _DirectChunks:
         if path.parent not in self._dirs:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._dirs.add(path.parent)
-        path.write_bytes(self._codec.encode(np.ascontiguousarray(values, values.dtype.newbyteorder("<"))))
+        frame = self._codec.encode(np.ascontiguousarray(values, values.dtype.newbyteorder("<")))
+        with open(path, "wb") as fh:
+            fh.write(frame)
+            if self._crc32c:  # zarr v3 crc32c codec: CRC-32C of the bytes before it, 4 bytes little-endian
+                fh.write(google_crc32c.value(frame).to_bytes(4, "little"))
 
 
 class _Column:
@@ -99,12 +105,15 @@ class _Column:
     """
 
     def __init__(self, group: zarr.Group, name: str, dtype: np.dtype, chunk: int, shard_chunks: int,
-                 compressor: BloscCodec, in_flight: int, direct: bool) -> None:
+                 compressor: BloscCodec, in_flight: int, direct: bool, checksums: bool) -> None:
         shards = (chunk * shard_chunks,) if shard_chunks > 1 else None
         # write_empty_chunks: every chunk is stored (no all-zero p chunk goes missing) and zarr skips
-        # its per-chunk "equals fill value" scan, which cost as much as the compression.
+        # its per-chunk "equals fill value" scan, which cost as much as the compression. crc32c after
+        # blosc: a damaged or truncated chunk file is refused when read instead of decoding to
+        # wrong events (docs/store.md "Checksums").
         self.array = group.create_array(name, shape=(0,), dtype=dtype, chunks=(chunk,), shards=shards,
-                                        compressors=[compressor], fill_value=0,
+                                        compressors=[compressor, Crc32cCodec()] if checksums else [compressor],
+                                        fill_value=0,
                                         config={"write_empty_chunks": True})
         self.unit = chunk * shard_chunks
         self.dtype = dtype
@@ -194,18 +203,18 @@ class StoreWriter:
         self.settings = settings
         c, s = settings.chunk_events, settings.shard_chunks
         ev = group.require_group("events")
-        f, d = settings.in_flight_chunks, settings.chunk_writes == "direct"
-        self._t = _Column(ev, "t", T_DTYPE, c, s, _blosc(settings, "shuffle"), f, d)
-        self._x = _Column(ev, "x", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d)
-        self._y = _Column(ev, "y", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d)
-        self._p = _Column(ev, "p", P_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d)
+        f, d, k = settings.in_flight_chunks, settings.chunk_writes == "direct", settings.checksums
+        self._t = _Column(ev, "t", T_DTYPE, c, s, _blosc(settings, "shuffle"), f, d, k)
+        self._x = _Column(ev, "x", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d, k)
+        self._y = _Column(ev, "y", XY_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d, k)
+        self._p = _Column(ev, "p", P_DTYPE, c, s, _blosc(settings, "bitshuffle"), f, d, k)
         tg = group.require_group("triggers")
         tc = settings.trigger_chunk
-        self._tr_t = _Column(tg, "t", T_DTYPE, tc, 1, _blosc(settings, "shuffle"), f, d)
-        self._tr_id = _Column(tg, "id", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d)
-        self._tr_value = _Column(tg, "value", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d)
+        self._tr_t = _Column(tg, "t", T_DTYPE, tc, 1, _blosc(settings, "shuffle"), f, d, k)
+        self._tr_id = _Column(tg, "id", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d, k)
+        self._tr_value = _Column(tg, "value", P_DTYPE, tc, 1, _blosc(settings, "bitshuffle"), f, d, k)
         ix = group.require_group("index")
-        self._ms = _Column(ix, "ms_to_idx", T_DTYPE, settings.ms_index_chunk, 1, _blosc(settings, "shuffle"), f, d)
+        self._ms = _Column(ix, "ms_to_idx", T_DTYPE, settings.ms_index_chunk, 1, _blosc(settings, "shuffle"), f, d, k)
         self._columns = (self._t, self._x, self._y, self._p, self._tr_t, self._tr_id, self._tr_value, self._ms)
         self.n_events = 0
         self.t_first_us: int | None = None

@@ -159,8 +159,8 @@ def test_killed_run_resumes_and_gives_same_files(tmp_path):
     subprocess.run([sys.executable, "-c", KILLED_RUN.format(testdir=testdir, out=str(fresh), delay=0)],
                    check=True, capture_output=True)
     for i in range(8):
-        a = np.load(out / "chunks" / f"chunk-{i:06d}.npz")
-        b = np.load(fresh / "chunks" / f"chunk-{i:06d}.npz")
+        (a,), (b,) = ((out / "chunks").glob(f"chunk-{i:06d}-*.npz")), ((fresh / "chunks").glob(f"chunk-{i:06d}-*.npz"))
+        a, b = np.load(a), np.load(b)
         np.testing.assert_array_equal(a["t0_us"], b["t0_us"])
         np.testing.assert_array_equal(a["n"], b["n"])
     assert not list((out / "chunks").glob(".tmp-*"))

@@ -1,4 +1,4 @@
-"""Whole-chunk reads (``reader._Column``) against plain zarr on the same arrays."""
+"""Whole-chunk reads (``chunks.ChunkColumn``) against plain zarr on the same arrays."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import zarr
 
 from evproc.errors import StoreError
 from evproc.store import StoreSettings
-from evproc.store.reader import _Column
+from evproc.store.chunks import ChunkColumn
 from tests.store.test_store import make_events, write_store
 
 COLUMNS = ("t", "x", "y", "p")
@@ -34,13 +34,13 @@ def test_ranges_equal_plain_zarr(store, rng):
             assert got.dtype == ref.dtype
 
 
-def test_missing_chunk_reads_the_fill_value_like_zarr(store):
+def test_missing_chunk_is_a_store_error_unlike_zarr(store):
+    """zarr reads a missing chunk as the fill value; inside a complete store it is damage."""
     c = store.chunk_events
     (store.path / "events" / "x" / "c" / "1").unlink()
-    ref = zarr.open_group(store.path, mode="r")["events/x"][c // 2 : 3 * c]
-    got = store._ev["x"][c // 2 : 3 * c]
-    np.testing.assert_array_equal(got, ref)
-    assert not got[c - c // 2 : 2 * c - c // 2].any()
+    assert not zarr.open_group(store.path, mode="r")["events/x"][c : 2 * c].any()
+    with pytest.raises(StoreError, match=r"events/x/c/1: chunk file of events/x is missing"):
+        store._ev["x"][c // 2 : 3 * c]
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage"])
@@ -48,7 +48,7 @@ def test_corrupt_chunk_is_a_store_error_naming_the_file(store, damage):
     path = store.path / "events" / "t" / "c" / "0"
     data = path.read_bytes()
     path.write_bytes(data[:10] if damage == "truncate" else bytes(len(data)))
-    with pytest.raises(StoreError, match=r"events/t/c/0: corrupt chunk"):
+    with pytest.raises(StoreError, match=r"events/t/c/0: crc32c checksum mismatch"):
         store.read_range(0, 5)
 
 
@@ -57,6 +57,6 @@ def test_other_layouts_read_through_zarr(tmp_path, rng):
     arr = zarr.create_array(tmp_path / "a.zarr", shape=values.shape, chunks=(700,), dtype="int64",
                             compressors=zarr.codecs.ZstdCodec())
     arr[:] = values
-    col = _Column(zarr.open_array(tmp_path / "a.zarr", mode="r"), tmp_path / "a.zarr")
+    col = ChunkColumn(zarr.open_array(tmp_path / "a.zarr", mode="r"), tmp_path / "a.zarr", "a")
     assert not col.direct
     np.testing.assert_array_equal(col[123:9_000], values[123:9_000])
