@@ -103,8 +103,8 @@ def partition(
             raise ClusterError(f"partition: n_chunks must be a positive integer, got {s.n_chunks!r}")
         steps_per_chunk = math.ceil(n_windows / s.n_chunks)
     elif s.chunk_s is not None:
-        if not s.chunk_s > 0:
-            raise ClusterError(f"partition: chunk_s must be > 0 s, got {s.chunk_s!r}")
+        if not (s.chunk_s > 0 and math.isfinite(s.chunk_s)):
+            raise ClusterError(f"partition: chunk_s must be a finite number > 0 s, got {s.chunk_s!r}")
         steps_per_chunk = max(1, round(s.chunk_s * 1e6 / step_us))
     else:
         if s.events_per_task <= 0:

@@ -24,6 +24,7 @@ A manifest (``format: evproc-manifest/1``) runs many recordings: ``defaults`` (a
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -79,7 +80,7 @@ class RunConfig:
     t_end_s: float | None = None
     """Process up to this sensor time, s; None: the end of the recording."""
     overwrite: bool = False
-    """Replace existing run outputs (finished chunks of the same job are still reused)."""
+    """Replace existing run outputs and start from an empty OUT/chunks/ (no chunk is resumed)."""
     ring: RingSettings = field(default_factory=RingSettings)
     """Ring pipeline parameters."""
     constellation: ConstellationSettings = field(default_factory=ConstellationSettings)
@@ -155,6 +156,8 @@ def _convert(value: Any, tp: Any, where: str, base: Path) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"config: {where} must be a number, got {value!r}")
+        if not math.isfinite(value):  # YAML .inf/.nan: no setting means "unbounded" by inf
+            raise ConfigError(f"config: {where} must be finite, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

@@ -1,7 +1,9 @@
 """Summaries of stores and raw recordings: counts, duration, mean and peak (1 ms) event rate.
 
 For a store everything comes from its attributes and ``index/ms_to_idx`` (the events per ms are
-the differences of consecutive entries), so no event is read. A raw file is streamed once.
+the differences of consecutive entries), so no event is read; opening it checks that every chunk
+file is present. ``verify=True`` reads and checks every chunk (evproc.store.verify). A raw file
+is streamed once.
 """
 
 from __future__ import annotations
@@ -11,9 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from evproc.errors import StoreError
 from evproc.io.base import ReaderSettings
 from evproc.io.detect import open_reader
 from evproc.store import open_store
+from evproc.store.verify import verify_store
 
 BIN_US = 1000
 """Bin length of the peak event rate, us."""
@@ -51,6 +55,10 @@ class InfoResult:
     """Source header key/value pairs."""
     source: str | None = None
     """Stores: the source file name(s) and format."""
+    checksums: str | None = None
+    """Stores: 'crc32c' or 'none' (written before checksums: unverified)."""
+    verified: str | None = None
+    """Stores with ``verify``: what the verification read found (one line)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,6 +75,13 @@ class InfoResult:
                 f"mean rate:  {self.mean_rate_ev_s / 1e6:.3f} M events/s",
                 f"peak rate:  {self.peak_rate_ev_s / 1e6:.3f} M events/s (1 ms bins)",
                 f"geometry:   {geo}", f"triggers:   {self.n_triggers:,}", f"skipped:    {self.skipped:,}"]
+        if self.checksums == "crc32c":
+            out.append("checksums:  crc32c on every chunk, checked on every read (--verify reads them all)")
+        elif self.checksums is not None:
+            out.append("checksums:  none: UNVERIFIED, written before evproc stored checksums; values are range-checked "
+                       "on read, re-ingest the source to add crc32c")
+        if self.verified:
+            out.append(self.verified)
         out += [f"header:     {k} = {v}" for k, v in self.header.items()]
         return out
 
@@ -77,23 +92,28 @@ def _rates(n: int, t_first: int | None, t_last: int | None, peak_per_bin: int) -
     return duration_s, mean, peak_per_bin * (1e6 / BIN_US)
 
 
-def info(path: str | Path, *, settings: ReaderSettings | None = None) -> InfoResult:
-    """Summarize a store directory or any readable raw recording."""
+def info(path: str | Path, *, settings: ReaderSettings | None = None, verify: bool = False) -> InfoResult:
+    """Summarize a store directory or any readable raw recording; ``verify``: read and check every
+    chunk of a store (StoreError at the first problem)."""
     path = Path(path)
     if path.is_dir():
-        return _store_info(path)
+        return _store_info(path, verify)
+    if verify:
+        raise StoreError(f"{path}: --verify checks event stores (NAME.zarr folders), not recordings")
     return _file_info(path, settings)
 
 
-def _store_info(path: Path) -> InfoResult:
+def _store_info(path: Path, verify: bool) -> InfoResult:
     s = open_store(path)
+    verified = verify_store(s).line() if verify else None
     ms = s.ms_to_idx
     per_ms = np.diff(np.r_[ms, s.n_events]) if ms.size else np.zeros(0, np.int64)
     duration_s, mean, peak = _rates(s.n_events, s.t_first_us, s.t_last_us, int(per_ms.max(initial=0)))
     return InfoResult(str(path), "store", s.n_events, s.t_first_us, s.t_last_us, duration_s, mean, peak,
                       s.width, s.height, int(s.attrs.get("n_triggers", 0)), int(s.attrs.get("skipped", 0)),
                       dict(s.attrs.get("source_header", {})),
-                      f"{s.attrs.get('source_name')} ({s.attrs.get('source_format')})")
+                      f"{s.attrs.get('source_name')} ({s.attrs.get('source_format')})",
+                      "crc32c" if s.checksummed else "none", verified)
 
 
 def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:

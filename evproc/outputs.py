@@ -34,7 +34,12 @@ DETECTIONS_FORMAT = "evproc-detections/1"
 
 
 def check_output_dir(out: Path, *, overwrite: bool) -> None:
-    """Create ``out``; refuse existing final outputs unless ``overwrite`` (OutputError)."""
+    """Create ``out``; refuse existing final outputs unless ``overwrite`` (OutputError), and a folder
+    that is, or lies inside, a zarr store (an event store's ``NAME.zarr``)."""
+    for folder in (out.absolute(), *out.absolute().parents):
+        if (folder / "zarr.json").is_file():
+            raise OutputError(f"output: {out} is {'' if folder == out.absolute() else 'inside '}the zarr store "
+                              f"{folder}; choose an output folder outside it")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

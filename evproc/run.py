@@ -29,6 +29,7 @@ from evproc.config import RunConfig, config_to_dict
 from evproc.errors import ConfigError, PipelineError
 from evproc.pipelines.temporal import apply_temporal
 from evproc.pipelines.windows import split_table
+from evproc.runlock import RunLock, remove_leftovers
 from evproc.store import open_store
 
 
@@ -210,21 +211,44 @@ def _postprocess(poses: dict[str, np.ndarray], config: RunConfig) -> dict[str, n
     return poses
 
 
+def _check_plausible(config: RunConfig, window_us: int, step_us: int, t_first: int, t_last: int,
+                     n_events: int) -> None:
+    """Refuse settings that cannot give a useful result but would run for hours, before any chunk."""
+    span_us = t_last - t_first + 1
+    if window_us > span_us:
+        raise ConfigError(f"config: {config.pipeline} windows of {window_us} us are longer than the "
+                          f"{span_us} us of recording to process; shorten the window")
+    n_windows = span_us // step_us + 1
+    if n_windows > n_events:
+        raise ConfigError(f"config: {config.pipeline} output every {step_us} us gives {n_windows} windows for "
+                          f"{n_events} events, an output rate above the event rate "
+                          f"({n_events / (span_us * 1e-6):.0f} events/s); lower output_hz")
+
+
 def run(*, config: RunConfig, log: Callable[[str], None] | None = None) -> RunResult:
-    """Run one configured pipeline end to end; see the module docstring."""
+    """Run one configured pipeline end to end, holding its output folder's lock; see the module docstring."""
     say = log or (lambda msg: print(msg, file=sys.stderr))
     start = time.perf_counter()
     out = Path(config.output)
     out_files.check_output_dir(out, overwrite=config.overwrite)
+    with RunLock(out, say):
+        for name in remove_leftovers(out):
+            say(f"{out / name}: removed, a temporary file of an interrupted run")
+        return _run_locked(config, out, say, start)
+
+
+def _run_locked(config: RunConfig, out: Path, say: Callable[[str], None], start: float) -> RunResult:
     enable_jax_cache()  # in-process chunks and the main process's own kernels; workers get it by env
     limit_heap_growth()  # likewise: flat memory of in-process chunks (see evproc.cluster.workers)
     task, window_us, step_us, stores = build_task(config)
     t_first, t_last, n_events = _time_range(config, stores)
     chunks = partition(t_first_us=t_first, t_last_us=t_last, n_events=n_events, window_us=window_us,
                        step_us=step_us, settings=config.partition)
+    _check_plausible(config, window_us, step_us, t_first, t_last, n_events)
     say(f"{config.pipeline}: {len(chunks)} chunks, windows of {window_us} us every {step_us} us")
     key = job_key(config, chunks, stores)
-    sched = run_chunks(task, chunks, out_dir=out, job_key=key, settings=config.schedule, log=say)
+    sched = run_chunks(task, chunks, out_dir=out, job_key=key, settings=config.schedule, log=say,
+                       fresh=config.overwrite)
     poses, blobs = split_table(merge_tables(sched.paths))
     n_windows = int(poses["t_us"].size)
     poses = _postprocess(poses, config)
