@@ -29,6 +29,9 @@ class PartitionSettings:
     """Target events per task when chunk_s is None (~0.2-2 s of work at 2-20 M events/s), events."""
     max_chunks: int = 100_000
     """Upper bound on the number of chunks (bounds scheduler overhead), chunks."""
+    max_window_overlap: int = 100
+    """Most windows one event may fall in (window_us / step_us): each event is processed that many
+    times, so a run beyond it (e.g. 20 ms windows at 10 kHz output: 200) takes hours; windows."""
 
 
 @dataclass(frozen=True)

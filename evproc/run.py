@@ -223,6 +223,11 @@ def _check_plausible(config: RunConfig, window_us: int, step_us: int, t_first: i
         raise ConfigError(f"config: {config.pipeline} output every {step_us} us gives {n_windows} windows for "
                           f"{n_events} events, an output rate above the event rate "
                           f"({n_events / (span_us * 1e-6):.0f} events/s); lower output_hz")
+    overlap = -(-window_us // step_us)
+    if overlap > config.partition.max_window_overlap:
+        raise ConfigError(f"config: {config.pipeline} windows of {window_us} us every {step_us} us put each event "
+                          f"in {overlap} windows (partition.max_window_overlap is "
+                          f"{config.partition.max_window_overlap}); lower output_hz or shorten the window")
 
 
 def run(*, config: RunConfig, log: Callable[[str], None] | None = None) -> RunResult:
