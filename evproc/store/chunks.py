@@ -46,7 +46,9 @@ class ChunkColumn:
     """One 1-D store array ``name`` (e.g. ``events/x``), read by slices with every chunk checked.
 
     ``max_value``: values above it are refused (x: width - 1); ``non_decreasing``: a read whose
-    values decrease is refused (t, ms_to_idx). Both cost one vectorized pass over what is read.
+    values decrease is refused (t, ms_to_idx). Each costs one vectorized pass over what is read:
+    ~0.04 ms per 1 Mi uint16 for the bound, ~0.5 ms per 1 Mi int64 for the order (a third of
+    decompressing them), ~0.08 ms per 1.4 MB for the crc32c.
     """
 
     def __init__(self, arr: zarr.Array, folder: Path, name: str, *, max_value: int | None = None,
@@ -77,17 +79,19 @@ class ChunkColumn:
         return -(-self.shape[0] // self._file_events) if self.shape else 0
 
     def missing_file(self) -> Path | None:
-        """The first chunk file inside the extent that is absent (one directory listing per folder)."""
-        listed: dict[Path, set[str]] = {}
+        """The first chunk file inside the extent that is absent (one directory listing per folder;
+        ~2 us per chunk file: strings, not paths)."""
+        listed: dict[str, set[str]] = {}
         for ci in range(self.n_files):
-            path = self.chunk_file(ci)
-            if path.parent not in listed:
+            parent, _, name = self._meta.encode_chunk_key((ci,)).rpartition("/")
+            names = listed.get(parent)
+            if names is None:
                 try:
-                    listed[path.parent] = set(os.listdir(path.parent))
+                    names = listed[parent] = set(os.listdir(self.folder / parent))
                 except FileNotFoundError:
-                    listed[path.parent] = set()
-            if path.name not in listed[path.parent]:
-                return path
+                    names = listed[parent] = set()
+            if name not in names:
+                return self.chunk_file(ci)
         return None
 
     def check_files(self) -> None:

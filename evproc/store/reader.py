@@ -78,6 +78,10 @@ class EventStore:
             self._ms_array = self._column(group, "index/ms_to_idx", max_value=self.n_events, non_decreasing=True)
         except KeyError as exc:
             raise StoreError(f"{self.path}: store lacks array {exc}") from exc
+        # crc32c proves events/t holds the writer's bytes, and the writer refuses a t that decreases:
+        # checking the order again on every read of a checksummed store costs ~10 % of a read
+        # (docs/store.md "Checksums"); stores without checksums get it, `info --verify` every store.
+        self._ev["t"].non_decreasing = not self._ev["t"].checksummed
         for c, arr in self._ev.items():
             if arr.shape != (self.n_events,):
                 raise StoreError(f"{self.path}: events/{c} has {arr.shape[0]} entries, attrs say {self.n_events}")

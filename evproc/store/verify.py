@@ -2,8 +2,8 @@
 
 Every chunk goes through the checked read path (:class:`evproc.store.chunks.ChunkColumn`: file
 present, crc32c, blosc header, value ranges), one chunk at a time, so memory stays at one chunk
-per column. ``t`` is checked non-decreasing across chunk boundaries too and its ends against the
-attributes, and ``index/ms_to_idx`` against ``t``: entry k must be the first index with
+per column. ``t`` is checked non-decreasing within and across chunks (reads of a checksummed
+store leave that to the checksum) and its ends against the attributes, and ``index/ms_to_idx`` against ``t``: entry k must be the first index with
 ``t >= t_first_us + k*1000`` (docs/store.md), i.e. ``t[ms[k] - 1] < b_k <= t[ms[k]]``.
 The first problem raises a :class:`StoreError` naming the file.
 """
@@ -63,6 +63,9 @@ def verify_store(store: EventStore) -> VerifyResult:
             raise StoreError(f"{where}: events/t[0] is {t[0]}, the attributes say t_first_us {store.t_first_us}")
         if last is not None and t[0] < last:
             raise StoreError(f"{where}: events/t[{i0}] = {t[0]} precedes the previous chunk's last t {last}")
+        if np.any(t[1:] < t[:-1]):  # reads of a checksummed store leave the order to the checksum
+            bad = i0 + int(np.argmax(t[1:] < t[:-1])) + 1
+            raise StoreError(f"{where}: events/t[{bad}] decreases; the store is damaged; re-ingest it from its source")
         last = int(t[-1])
         # Entries pointing into this chunk: t[ms] >= b; entries whose previous event lies here: t[ms-1] < b.
         k = np.flatnonzero((ms >= i0) & (ms < i1))

@@ -39,3 +39,11 @@ def affinity(chunk: Chunk) -> dict[str, np.ndarray]:
     """The CPU affinity of the process (as a bit mask) that ran this chunk, and its pid."""
     mask = sum(1 << c for c in os.sched_getaffinity(0))
     return {"mask": np.array([mask], np.int64), "pid": np.array([os.getpid()], np.int64)}
+
+
+def damaged_input(chunk: Chunk, *, call_dir: str) -> dict[str, np.ndarray]:
+    """Counts its calls in ``call_dir`` and raises the error of a damaged store chunk."""
+    from evproc.errors import StoreError
+
+    (Path(call_dir) / f"call-{chunk.index}-{time.monotonic_ns()}").write_text(str(os.getpid()))
+    raise StoreError(f"/data/rec.zarr/events/t/c/{chunk.index}: crc32c checksum mismatch in a chunk of events/t")

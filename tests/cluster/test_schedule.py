@@ -18,7 +18,7 @@ import pytest
 import chunkfns
 from evproc.cluster.partition import PartitionSettings, partition
 from evproc.cluster.schedule import ScheduleSettings, merge_tables, run_chunks
-from evproc.errors import ClusterError
+from evproc.errors import ClusterError, StoreError
 
 cloudpickle.register_pickle_by_value(chunkfns)
 
@@ -179,3 +179,16 @@ def test_local_workers_are_pinned_to_their_own_cpus(rng, tmp_path):
     if len(cpus) >= 2 and len(by_pid) == 2:
         a, b = by_pid.values()
         assert a != b
+
+
+@pytest.mark.parametrize("workers", [0, 1])
+def test_data_error_is_not_retried(rng, tmp_path, workers):
+    """An EvprocError (a damaged chunk) fails the same way every time: one try, its own message."""
+    _, chunks = _job(rng, 1)
+    calls = tmp_path / "calls"
+    calls.mkdir()
+    fn = functools.partial(chunkfns.damaged_input, call_dir=str(calls))
+    with pytest.raises(StoreError, match=r"^/data/rec.zarr/events/t/c/0: crc32c checksum mismatch"):
+        run_chunks(fn, chunks, out_dir=tmp_path / "o", job_key="k",
+                   settings=ScheduleSettings(n_workers=workers, retries=2, progress=False), log=lambda m: None)
+    assert len(list(calls.iterdir())) == 1
