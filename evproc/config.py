@@ -156,7 +156,7 @@ def _convert(value: Any, tp: Any, where: str, base: Path) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"config: {where} must be a number, got {value!r}")
-        if not math.isfinite(value):  # YAML .inf/.nan: no setting means "unbounded" by inf
+        if not math.isfinite(value):  # YAML .inf/.nan: no setting takes inf to mean "unbounded"
             raise ConfigError(f"config: {where} must be finite, got {value!r}")
         return float(value)
     if tp is str:

@@ -27,10 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-pose", type=Path, help="camera_pose.yaml (gravity prior of the ring pipeline)")
     parser.add_argument("-o", "--output", type=Path, help="output folder")
     parser.add_argument("--pipeline", choices=["ring", "constellation", "stereo"], help="pipeline to run")
-    parser.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--scheduler", help="address of a running dask scheduler: tcp/tls/ucx://HOST:PORT, e.g. "
+                        "tcp://host:8786")
     parser.add_argument("--workers", type=int, help="local worker processes (0: run in this process)")
     parser.add_argument("--chunk-s", type=float, help="chunk length, s (default: from the event rate)")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace existing outputs and recompute every chunk (empties OUT/chunks/)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
