@@ -29,6 +29,9 @@ class PartitionSettings:
     """Target events per task when chunk_s is None (~0.2-2 s of work at 2-20 M events/s), events."""
     max_chunks: int = 100_000
     """Upper bound on the number of chunks (bounds scheduler overhead), chunks."""
+    max_window_overlap: int = 100
+    """Most windows one event may fall in (window_us / step_us): each event is processed that many
+    times, so a run beyond it (e.g. 20 ms windows at 10 kHz output: 200) takes hours; windows."""
 
 
 @dataclass(frozen=True)
@@ -103,8 +106,8 @@ def partition(
             raise ClusterError(f"partition: n_chunks must be a positive integer, got {s.n_chunks!r}")
         steps_per_chunk = math.ceil(n_windows / s.n_chunks)
     elif s.chunk_s is not None:
-        if not s.chunk_s > 0:
-            raise ClusterError(f"partition: chunk_s must be > 0 s, got {s.chunk_s!r}")
+        if not (s.chunk_s > 0 and math.isfinite(s.chunk_s)):
+            raise ClusterError(f"partition: chunk_s must be a finite number > 0 s, got {s.chunk_s!r}")
         steps_per_chunk = max(1, round(s.chunk_s * 1e6 / step_us))
     else:
         if s.events_per_task <= 0:
