@@ -53,3 +53,18 @@ def test_degenerate_points_are_flagged_and_bad_shapes_raise(rng):
         umeyama(np.zeros((4, 3)), np.zeros((4, 2)), with_scale=False)
     with pytest.raises(ValueError, match="needs >= 3 point pairs, got 2"):
         umeyama(np.zeros((2, 3)), np.zeros((2, 3)), with_scale=False)
+
+
+@pytest.mark.parametrize("n", [4, 30])
+def test_reflected_points_with_scale_match_evo(rng, n):
+    # Eq. 42's scale is tr(D S) / sigma_x^2: with a mirror image S = diag(1, 1, -1) lowers it by
+    # twice the smallest singular value; dropping S overestimates c and t.
+    x = rng.normal(size=(n, 3)) * [3.0, 2.0, 1.0]
+    R = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    y = rng.uniform(0.5, 2.0) * (x * [1.0, 1.0, -1.0]) @ R.T + rng.normal(size=3) + rng.normal(scale=0.01, size=(n, 3))
+    r, t, c, ok = umeyama(x, y, with_scale=True)
+    r_e, t_e, c_e = umeyama_alignment(x.T, y.T, True)
+    assert ok and np.linalg.det(r) == pytest.approx(1.0)
+    np.testing.assert_allclose(r, r_e, atol=1e-10)
+    np.testing.assert_allclose(t, t_e, atol=1e-9)
+    assert c == pytest.approx(c_e, rel=1e-12)
