@@ -6,18 +6,14 @@ observations as unit bearings (*, K, 3) in each camera frame, with a mask (*, K)
   each view gives b x (R X + t) = 0, two independent rows per view; X = right singular vector.
 - ``triangulate_midpoint``: the point minimizing the sum of squared distances to the K rays
   (closed form: sum_k (I - d_k d_k^T) (X - o_k) = 0, d_k ray direction, o_k camera centre).
-- ``refine_angular``: Gauss-Newton on the tangent-plane angular residuals (as in kernels.pnp).
 - ``stereo_depth_from_disparity``: Z = f B / d (paper ``stereo-indoor-positioning``, disparity formula).
 ``reprojection_residual_rad`` gives the RMS angle between observed bearings and the triangulated point.
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax import Array
-
-from .pnp import tangent_basis
 
 
 def _check(bearings: Array, R: Array, t: Array, mask: Array | None):
@@ -80,33 +76,6 @@ def reprojection_residual_rad(X: Array, bearings: Array, R: Array, t: Array, mas
     ang = jnp.arctan2(jnp.linalg.norm(jnp.cross(q, b), axis=-1), jnp.sum(q * b, -1))
     w = mask.astype(b.dtype)
     return jnp.sqrt(jnp.sum(w * ang * ang, -1) / jnp.maximum(jnp.sum(w, -1), 1))
-
-
-def refine_angular(
-    X: Array, bearings: Array, R: Array, t: Array, mask: Array | None = None, n_iterations: int = 5
-) -> Array:
-    """Gauss-Newton refinement (*, 3) of points X (*, 3) on the tangent-plane angular residuals."""
-    b, R, t, mask = _check(bearings, R, t, mask)
-    e1, e2 = tangent_basis(b)
-    w = mask.astype(b.dtype)
-
-    def residual(X, R, t, b, e1, e2, w):
-        q = R @ X + t
-        depth = jnp.where(jnp.abs(q @ b) > 0, q @ b, 1)
-        return jnp.stack([q @ e1, q @ e2]) / depth * w
-
-    def one(X, R, t, b, e1, e2, w):
-        def step(_, X):
-            r = jax.vmap(residual, (None, 0, 0, 0, 0, 0, 0))(X, R, t, b, e1, e2, w).reshape(-1)
-            J = jax.jacfwd(lambda X: jax.vmap(residual, (None, 0, 0, 0, 0, 0, 0))(X, R, t, b, e1, e2, w).reshape(-1))(X)
-            H = J.T @ J + jnp.finfo(X.dtype).eps * jnp.eye(3, dtype=X.dtype)
-            return X - jnp.linalg.solve(H, J.T @ r)
-
-        return jax.lax.fori_loop(0, n_iterations, step, X)
-
-    batch = X.shape[:-1]
-    out = jax.vmap(one)(*(a.reshape(-1, *a.shape[len(batch) :]) for a in (X, R, t, b, e1, e2, w)))
-    return out.reshape(*batch, 3)
 
 
 def stereo_depth_from_disparity(disparity_px: Array, focal_px: float, baseline_m: float) -> Array:

@@ -121,29 +121,83 @@ def test_so3_against_scipy(rng):
     np.testing.assert_allclose(rpy, Rotation.from_matrix(R).as_euler("ZYX")[:, ::-1], atol=1e-9)
 
 
-def test_triangulation_against_opencv(rng):
+def _look_at_rig(rng, B, K):
+    """B random rigs of K cameras, each at a random place 2-8 m from its point X and turned by a
+    general rotation (scipy's Rotation.random) that still keeps X within 40 deg of the optical axis."""
+    X = rng.uniform(-1, 1, (B, 3))
+    centres = X[:, None] + rng.normal(size=(B, K, 3)) * rng.uniform(2, 8, (B, K, 1)) / np.sqrt(3)
+    R = np.empty((B, K, 3, 3))
+    for i in range(B):
+        for k in range(K):
+            z = X[i] - centres[i, k]
+            z /= np.linalg.norm(z)
+            look = Rotation.align_vectors([z], [[0.0, 0.0, 1.0]])[0]  # camera z axis -> the point
+            turn = Rotation.random(random_state=int(rng.integers(2**31)))  # any rotation about the view ...
+            tilt = Rotation.from_rotvec(turn.as_rotvec() / np.pi * np.deg2rad(40))  # ... within 40 deg of it
+            R[i, k] = (look * tilt).inv().as_matrix()  # R_cam_world
+    t = -np.einsum("bkij,bkj->bki", R, centres)
+    return R, t, X
+
+
+def _numpy_dlt(b, R, t):
+    """Literal H&Z DLT (eq. 12.2 form x P3 - P1, y P3 - P2) on normalized coordinates, one point."""
+    A = []
+    for bk, Rk, tk in zip(b, R, t):
+        P = np.hstack([Rk, tk[:, None]])
+        x, y = bk[:2] / bk[2]
+        A += [x * P[2] - P[0], y * P[2] - P[1]]
+    Xh = np.linalg.svd(np.array(A))[2][-1]
+    return Xh[:3] / Xh[3]
+
+
+@pytest.mark.parametrize("K", [2, 3])
+def test_triangulation_of_rotated_rigs_against_references(rng, K):
+    # General rigs: every camera rotated (so R and R^T differ), 2-3 views. A ray built with R
+    # instead of R^T, or a projection [R^T | t], misses here by metres.
     B = 20
-    Rs = Rotation.random(B * 2, random_state=3).as_matrix().reshape(B, 2, 3, 3) * 0 + np.eye(3)
+    R, t, X = _look_at_rig(rng, B, K)
+    q = np.einsum("bkij,bj->bki", R, X) + t
+    assert np.all(q[..., 2] > 0)
+    b = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    Xd, vd = triangulate_dlt(b, R, t)
+    Xm, vm = triangulate_midpoint(b, R, t)
+    np.testing.assert_allclose(np.asarray(Xd), X, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(Xm), X, atol=1e-9)
+    assert np.asarray(vd).all() and np.asarray(vm).all()
+    noisy = b + rng.normal(scale=1e-4, size=b.shape)
+    Xd, _ = triangulate_dlt(noisy, R, t)
+    Xm, _ = triangulate_midpoint(noisy, R, t)
+    for i in range(B):
+        ref = _numpy_dlt(noisy[i], R[i], t[i])
+        if K == 2:  # OpenCV's DLT on the same normalized points and [R | t] projections
+            P = [np.hstack([R[i, k], t[i, k][:, None]]) for k in range(2)]
+            uv = [noisy[i, k, :2] / noisy[i, k, 2] for k in range(2)]
+            h = cv2.triangulatePoints(P[0], P[1], uv[0][:, None], uv[1][:, None])[:, 0]
+            np.testing.assert_allclose(ref, h[:3] / h[3], atol=1e-9)
+        # evproc's DLT weights each view's rows by |b| x instead of x / z: the same point up to
+        # the noise, about 1e-4 rad times the range.
+        assert np.linalg.norm(np.asarray(Xd)[i] - ref) < 5e-3
+        assert np.linalg.norm(np.asarray(Xm)[i] - ref) < 5e-3
+    assert float(reprojection_residual_rad(Xd, noisy, R, t).max()) < 1e-3
+    # A missing view (mask) is dropped from the solve: the other views still give X exactly.
+    if K > 2:
+        mask = np.ones((B, K), bool)
+        mask[:, 0] = False
+        wrong = b.copy()
+        wrong[:, 0] = [0.0, 0.0, 1.0]
+        np.testing.assert_allclose(np.asarray(triangulate_dlt(wrong, R, t, mask)[0]), X, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(triangulate_midpoint(wrong, R, t, mask)[0]), X, atol=1e-9)
+
+
+def test_triangulation_of_a_rectified_pair_and_disparity(rng):
+    B = 20
+    Rs = np.broadcast_to(np.eye(3), (B, 2, 3, 3))
     t = np.zeros((B, 2, 3))
     t[:, 1, 0] = -0.3  # stereo baseline 0.3 m along x
     X = np.c_[rng.uniform(-1, 1, (B, 2)), rng.uniform(2, 10, B)]
     q = np.einsum("bkij,bj->bki", Rs, X) + t
     b = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    Xd, vd = triangulate_dlt(b, Rs, t)
-    Xm, vm = triangulate_midpoint(b, Rs, t)
-    np.testing.assert_allclose(np.asarray(Xd), X, atol=1e-9)
-    np.testing.assert_allclose(np.asarray(Xm), X, atol=1e-9)
-    assert np.asarray(vd).all() and np.asarray(vm).all()
-    noisy = b + rng.normal(scale=1e-4, size=b.shape)
-    Xd, _ = triangulate_dlt(noisy, Rs, t)
-    P0 = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P1 = np.hstack([np.eye(3), t[0, 1][:, None]])
-    for i in range(3):
-        x0 = noisy[i, 0, :2] / noisy[i, 0, 2]
-        x1 = noisy[i, 1, :2] / noisy[i, 1, 2]
-        h = cv2.triangulatePoints(P0, P1, x0[:, None], x1[:, None])[:, 0]
-        np.testing.assert_allclose(np.asarray(Xd)[i], h[:3] / h[3], rtol=1e-3)
-    assert float(reprojection_residual_rad(Xd, noisy, Rs, t).max()) < 1e-3
+    np.testing.assert_allclose(np.asarray(triangulate_dlt(b, Rs, t)[0]), X, atol=1e-9)
     # Disparity formula: Z = f B / d on the same rectified pair (f = 1 in normalized units).
     d = b[:, 0, 0] / b[:, 0, 2] - b[:, 1, 0] / b[:, 1, 2]
     np.testing.assert_allclose(np.asarray(stereo_depth_from_disparity(d, 1.0, 0.3)), X[:, 2], rtol=1e-12)

@@ -21,11 +21,34 @@ def _rig(baseline_m=0.36):
     return np.stack([np.eye(4), T1])
 
 
+def _T(R, t):
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def _converging_chain(n_cameras=3, seed=7):
+    """Kalibr T_cn_cnm1 list of cameras on an arc, each turned towards a point 4 m in front of
+    cam0 and rolled by a random angle, so consecutive extrinsics are general rotations."""
+    rng = np.random.default_rng(seed)
+    target = np.array([0.0, 0.0, 4.0])
+    T_ci_c0 = [np.eye(4)]
+    for i in range(1, n_cameras):
+        centre = np.array([0.5 * i, 0.15 * (-1) ** i, 0.1 * i])
+        z = (target - centre) / np.linalg.norm(target - centre)
+        look = Rotation.align_vectors([z], [[0.0, 0.0, 1.0]])[0] * Rotation.from_rotvec([0, 0, rng.uniform(-1, 1)])
+        R_ci_c0 = look.inv().as_matrix()
+        T_ci_c0.append(_T(R_ci_c0, -R_ci_c0 @ centre))
+    chain = [None] + [T_ci_c0[i] @ np.linalg.inv(T_ci_c0[i - 1]) for i in range(1, n_cameras)]
+    return chain, np.stack(T_ci_c0)
+
+
+@pytest.mark.parametrize("rig", ["parallel", "converging"])
 @pytest.mark.parametrize("method", ["midpoint", "dlt"])
-def test_triangulation_equals_opencv_dlt_without_noise(rng, method):
+def test_triangulation_equals_opencv_dlt_without_noise(rng, method, rig):
     cam = Camera.pinhole_from_fov(640, 480, 70.0, 55.0)
     K = cam.camera_matrix()
-    T = _rig()
+    T = _rig() if rig == "parallel" else _converging_chain(2)[1]
     X = np.array([rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(2, 8)])
     b = []
     for Ti in T:
@@ -52,14 +75,29 @@ def test_chain_extrinsics_composes():
     T10, T21 = np.eye(4), np.eye(4)
     T10[0, 3], T21[1, 3] = 1.0, 2.0
     np.testing.assert_allclose(chain_extrinsics([None, T10, T21])[2][:3, 3], [1.0, 2.0, 0.0])
+    # Kalibr's T_cn_cnm1 maps camera n-1's points into camera n: with rotations the order of the
+    # product matters from 3 cameras on. Reference: carry a point through the chain one link at a time.
+    chain = [None] + [_T(Rotation.random(random_state=s).as_matrix(), np.random.default_rng(s).normal(size=3))
+                      for s in (1, 2, 3, 4)]
+    T = chain_extrinsics(chain)
+    p = np.array([0.3, -1.2, 4.0])
+    for n in range(1, 5):
+        p = chain[n][:3, :3] @ p + chain[n][:3, 3]
+        np.testing.assert_allclose(T[n][:3, :3] @ np.array([0.3, -1.2, 4.0]) + T[n][:3, 3], p, atol=1e-12)
     with pytest.raises(PipelineError, match="camera 1"):
         chain_extrinsics([None, None])
 
 
+@pytest.mark.parametrize("rig", ["parallel", "kalibr-chain-3"])
 @pytest.mark.parametrize("method", ["midpoint", "dlt"])
-def test_csv_detections_give_triangulated_poses(rng, tmp_path, method):
+def test_csv_detections_give_triangulated_poses(rng, tmp_path, method, rig):
+    # A parallel pair and a 3-camera converging rig whose extrinsics come from a Kalibr chain.
     cam = Camera.pinhole_from_fov(640, 480, 70.0, 55.0)
-    T = _rig()
+    if rig == "parallel":
+        T = T_model = _rig()
+    else:  # detections made with the true extrinsics, solved with those composed from the chain
+        chain, T = _converging_chain(3)
+        T_model = chain_extrinsics(chain)
     K = cam.camera_matrix()
     leds = np.array([[0.18, 0.18, 0], [0.18, -0.18, 0], [-0.18, -0.18, 0], [-0.18, 0.18, 0]])
     R = Rotation.from_rotvec([0.3, -0.2, 0.1]).as_matrix()
@@ -71,13 +109,14 @@ def test_csv_detections_give_triangulated_poses(rng, tmp_path, method):
         for c, Ti in enumerate(T):
             Xc = (leds @ R.T + t_body) @ Ti[:3, :3].T + Ti[:3, 3]
             uv = (Xc @ K.T)[:, :2] / Xc[:, 2:]
+            assert np.all(Xc[:, 2] > 0) and np.all((uv > 0) & (uv < [640, 480]))
             for lid, (u, v) in enumerate(uv):
-                if (k, c, lid) != (2, 1, 3):  # one LED unseen by cam1 in window 2: 3 LEDs left
+                if not (k == 2 and c >= 1 and lid == 3):  # one LED seen by cam0 only in window 2: 3 LEDs left
                     lines.append(f"{k * 20_000 + 5_000},{c},{u:.9f},{v:.9f},{lid}")
     path = tmp_path / "det.csv"
     path.write_text("\n".join(lines) + "\n")
-    det = load_detections_csv(path, 2)
-    model = StereoModel(cameras=(cam, cam), T_ci_c0=T, detector="csv", detector_settings=None, detector_models=(),
+    det = load_detections_csv(path, len(T))
+    model = StereoModel(cameras=(cam,) * len(T), T_ci_c0=T_model, detector="csv", detector_settings=None, detector_models=(),
                         led_ids=np.arange(4), led_positions_m=leds, detections=det)
     poses, _ = split_table(process_chunk([], t0_us=0, n_windows=5, settings=StereoSettings(source="csv", method=method),
                                          window_us=20_000, step_us=20_000, model=model))
