@@ -21,6 +21,29 @@ class Flight:
     offset_s: float
     gt_cam: np.ndarray  # (N, 3) true positions in the camera frame at pose times
     t_us: np.ndarray
+    est_cam: np.ndarray  # (N, 3) the positions written to poses.parquet
+    origin: GeodeticOrigin
+    r_enu_cam: Rotation
+    cam_c: np.ndarray  # camera centre in ENU, m
+
+
+def exact_errors_m(f: Flight, offset_s: float) -> np.ndarray:
+    """(N,) the position errors evaluate() must report without alignment, from the files as written:
+    gnss.nmea read by pynmea2, WGS84 -> ENU by pymap3d, linear interpolation at the pose times."""
+    t, geo, day = [], [], None
+    for line in (f.folder / "gnss.nmea").read_text().splitlines():
+        msg = pynmea2.parse(line, check=True)
+        if msg.sentence_type == "RMC":
+            day = msg.datestamp  # each GGA follows its epoch's RMC
+        else:
+            t.append(dt.datetime.combine(day, msg.timestamp).replace(tzinfo=dt.timezone.utc).timestamp())
+            geo.append((msg.latitude, msg.longitude, float(msg.altitude) + float(msg.geo_sep)))
+    t, geo = np.array(t), np.array(geo)
+    enu = np.column_stack(pymap3d.geodetic2enu(geo[:, 0], geo[:, 1], geo[:, 2], f.origin.lat_deg, f.origin.lon_deg,
+                                               f.origin.h_m))
+    t_pose = f.t_us * 1e-6 + offset_s
+    gt = f.r_enu_cam.inv().apply(np.column_stack([np.interp(t_pose, t, enu[:, k]) for k in range(3)]) - f.cam_c)
+    return np.linalg.norm(f.est_cam - gt, axis=1)
 
 
 def _ddmm(v, width):
@@ -75,4 +98,4 @@ def make_flight(folder: Path, rng: np.random.Generator, *, duration_s: float = 4
     write_poses_parquet(folder / "poses.parquet", t_us=t_us, positions=est, window_us=int(1e6 / pose_hz))
     t_vis = np.arange(0, duration_s, 1 / pose_hz) + 0.05
     (folder / "visibility.csv").write_text("t_s,visible_leds\n" + "".join(f"{t:.6f},\"0,1,2,3\"\n" for t in t_vis))
-    return Flight(folder, offset, gt_cam, t_us)
+    return Flight(folder, offset, gt_cam, t_us, est, origin, r_enu_cam, cam_c)

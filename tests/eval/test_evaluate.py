@@ -14,7 +14,7 @@ from evproc.errors import EvaluationError
 from evproc.eval.dataset import evaluate_dataset
 from evproc.eval.report import write_flight_report
 from evproc.evaluate import evaluate, guess_gt_format
-from flightsim import make_flight
+from flightsim import exact_errors_m, make_flight
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +35,16 @@ def test_nmea_flight_recovers_offset_and_errors(flights):
     r = evaluate(**_kw(f))
     assert abs(r.offset.offset_s - f.offset_s) < 0.01
     assert r.offset.method == "xcorr-range" and r.offset.peak_corr > 0.95
-    # GNSS noise 2 cm, pose noise 0.1 m per axis: RMSE near 0.1 * sqrt(3).
-    assert 0.12 < r.metrics["ate_m"]["rmse"] < 0.25
+    # The errors against the GNSS log as written, computed independently (pynmea2, pymap3d, np.interp),
+    # at the offset found and at the true one: equal to 5e-6 m (UTC seconds near 1.76e9 carry 0.24 us
+    # steps, times the UAV's few m/s), so a 1 mm bias fails.
+    for res, offset_s in ((r, r.offset.offset_s), (evaluate(**{**_kw(f), "clock_offset": f.offset_s}), f.offset_s)):
+        want = exact_errors_m(f, offset_s)
+        np.testing.assert_allclose(res.errors_m, want, rtol=0, atol=5e-6)
+        assert res.metrics["ate_m"]["rmse"] == pytest.approx(np.sqrt(np.mean(want ** 2)), abs=5e-6)
+        assert res.metrics["ate_m"]["mean"] == pytest.approx(want.mean(), abs=5e-6)
     det = r.metrics["detection"]
     assert det["n_visible"] == 600 and det["n_detected"] == len(f.t_us)
-    given = evaluate(**{**_kw(f), "clock_offset": f.offset_s})
-    assert given.metrics["ate_m"]["rmse"] == pytest.approx(r.metrics["ate_m"]["rmse"], rel=0.05)
 
 
 def test_no_overlap_is_an_error(flights):

@@ -28,11 +28,15 @@ def test_observer_with_attitude_gives_full_relative_positions(tmp_path, rng):
     t_us = np.arange(1_000_000, 39_000_000, 50_000)
     o, g, r = _tracks(t_us * 1e-6)
     rel = r.inv().apply(g - o)
-    write_poses_parquet(tmp_path / "poses.parquet", t_us=t_us, positions=rel + rng.normal(0, 0.05, rel.shape))
+    noise = rng.normal(0, 0.05, rel.shape)
+    write_poses_parquet(tmp_path / "poses.parquet", t_us=t_us, positions=rel + noise)
     res = evaluate(poses=tmp_path / "poses.parquet", ground_truth=tmp_path / "tgt.tum", gt_format="tum",
                    observer=tmp_path / "obs.tum", clock_offset=0.0)
     assert res.metrics["mode"] == "position"
-    assert res.metrics["ate_m"]["rmse"] == pytest.approx(0.05 * np.sqrt(3), rel=0.15)
+    # The exact errors are the noise added; the tracks sampled at 100 Hz and interpolated linearly
+    # (a few 1e-5 m) and the attitude interpolated (slerp) differ from them by < 1e-4 m.
+    np.testing.assert_allclose(res.errors_m, np.linalg.norm(noise, axis=1), rtol=0, atol=1e-4)
+    assert res.metrics["ate_m"]["rmse"] == pytest.approx(np.sqrt(np.mean(np.sum(noise ** 2, 1))), abs=1e-4)
 
 
 def test_observer_without_attitude_is_range_only(tmp_path, rng):
