@@ -12,15 +12,11 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-import evproc.calib
 from evproc.cli.main import main
 from evproc.config import run_config_from_dict
 from evproc.run import run
 
 from simdata import gt_positions, simulated
-
-pytestmark = pytest.mark.skipif(not hasattr(evproc.calib, "load_camera"),
-                                reason="evproc.calib.load_camera/load_camchain (GEOMETRY engineer) not there yet")
 
 
 @pytest.fixture(scope="module")

@@ -132,28 +132,36 @@ def test_raw_header_entries_cannot_inject_lines(tmp_path):
                 pass
 
 
-def test_local_cluster_binds_to_loopback():
-    from distributed import Client, LocalCluster
+def test_local_cluster_binds_to_loopback(tmp_path):
+    # evproc's own start-up (cluster.schedule.run_chunks with one worker process): while a chunk
+    # runs on the worker, every socket the scheduler (this process), the nanny and the worker
+    # listen on must be bound to 127.0.0.1.
+    import json
+    import os
 
-    from evproc.cluster.schedule import ScheduleSettings
+    from evproc.cluster.partition import Chunk
+    from evproc.cluster.schedule import ScheduleSettings, run_chunks
 
-    s = ScheduleSettings()
+    s = ScheduleSettings(n_workers=1, progress=False)
     assert s.host == "127.0.0.1" and s.scheduler is None
-    # The arguments cluster/schedule.py _run_distributed passes, on a real cluster with a worker process.
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host=s.host,
-                      dashboard_address=f"{s.host}:{s.dashboard_port}", silence_logs=40) as cluster, \
-            Client(cluster) as client:
-        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        workers = client.scheduler_info()["workers"]
-        assert workers and all(w.startswith("tcp://127.0.0.1:") for w in workers)
-        listeners = [sock.getsockname()[0] for sock in cluster.scheduler.http_server._sockets.values()]
-        assert listeners and set(listeners) <= {"127.0.0.1"}, listeners
+    report, main_pid = str(tmp_path / "listening.json"), os.getpid()
 
+    def listening(chunk):  # runs in the worker process (cloudpickled by value: a nested function)
+        import psutil
 
-def test_schedule_passes_the_host_to_local_cluster():
-    import inspect
+        procs = [psutil.Process(main_pid), *psutil.Process(main_pid).children(recursive=True)]
+        socks = [(p.pid, c.laddr.ip, c.laddr.port) for p in procs for c in p.net_connections(kind="inet")
+                 if c.status == psutil.CONN_LISTEN or (c.type == 2 and c.laddr)]  # TCP listen, bound UDP
+        with open(report, "w") as fh:
+            json.dump({"worker": os.getpid(), "sockets": socks}, fh)
+        return {"n": np.array([len(socks)], np.int64)}
 
-    from evproc.cluster import schedule
-
-    source = inspect.getsource(schedule._run_distributed)
-    assert "host=s.host" in source and 'dashboard_address=f"{s.host}:' in source
+    res = run_chunks(listening, [Chunk(0, 0, 1, 0, 1)], out_dir=tmp_path / "out", job_key="k", settings=s,
+                     log=lambda msg: None)
+    assert res.where == "local:1 workers" and res.n_computed == 1
+    got = json.loads(Path(report).read_text())
+    pids = {pid for pid, _, _ in got["sockets"]}
+    assert main_pid in pids and got["worker"] in pids, got  # the scheduler's and the worker's listeners
+    assert {ip for _, ip, _ in got["sockets"]} == {"127.0.0.1"}, got["sockets"]
+    if res.dashboard:
+        assert res.dashboard.startswith("http://127.0.0.1:"), res.dashboard
