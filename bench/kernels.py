@@ -7,7 +7,9 @@ chunk of ~3.8 M events) times the JAX stage (one jitted call) against a numpy/sc
 measured in the same run (np.bincount per window, the same band, scipy.ndimage.label,
 scipy.ndimage statistics) and compares the components found. For the first case each kernel is
 then timed alone (wall and process CPU time: CPU time is steadier on a shared machine), and
-labelling per dense frame is timed against scipy.ndimage.label.
+labelling per dense frame is timed against scipy.ndimage.label. Both sides are warmed by one
+call and timed best of ``--repeat``; a ratio is printed only when the outputs agree, otherwise
+the script says what differs and exits with status 1.
 Run: ``python bench/kernels.py [--cases 40,220] [--rate-mev-s 17]``; JAX_PLATFORMS=cuda runs the
 JAX side on a GPU (see bench/gpu.sh).
 """
@@ -15,6 +17,7 @@ JAX side on a GPU (see bench/gpu.sh).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import jax
@@ -57,6 +60,24 @@ def synthetic_chunk(rng, *, width, height, duration_us, n_leds, radius_px, rate_
     order = np.argsort(t[keep], kind="stable")
     return (t[keep][order].astype(np.int64), x[keep][order].astype(np.int32), y[keep][order].astype(np.int32),
             p[keep][order].astype(np.int32))
+
+
+def best_of(fn, repeat):
+    """Best wall time of ``repeat`` calls of a numpy/scipy reference, s, after one warm-up call:
+    the same rule as ``timed`` applies to ours, so a ratio compares warm best with warm best."""
+    out = fn()
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def disagree(what: str) -> None:
+    """Outputs differ: no speed-up is meaningful. Say so and stop with a non-zero exit."""
+    print(f"\nbench/kernels.py: FAIL: {what}; no ratio printed", file=sys.stderr)
+    sys.exit(1)
 
 
 def timed(fn, repeat):
@@ -171,20 +192,18 @@ def run_case(a, rng, duration_ms: float, detail: bool) -> None:
           f"(capacity {max_pixels:,})")
     t_jax, (stats, n_comp, overflow) = timed(lambda: stage(chunk), a.repeat)
     cpu_stage = timed_cpu(lambda: stage(chunk), a.repeat)
-    t_ref = np.inf
-    for _ in range(max(1, min(a.repeat, 2))):
-        t0 = time.perf_counter()
-        ref_n, ref_areas, masks = reference(t, x, y, cs, bp)
-        t_ref = min(t_ref, time.perf_counter() - t0)
+    t_ref, (ref_n, ref_areas, masks) = best_of(lambda: reference(t, x, y, cs, bp), a.repeat)
     n_comp = np.asarray(n_comp)
     area = np.asarray(stats.area_px)
     agree = all(int(n_comp[k]) == ref_n[k] and np.array_equal(np.sort(area[k][area[k] > 0]), ref_areas[k])
                 for k in range(cs.n_windows))
+    if not agree or bool(overflow):
+        disagree(f"stage components {n_comp.tolist()} vs scipy {list(ref_n)} (overflow {bool(overflow)})")
     print(f"{'stage':<34}{'jax s':>10}{'jax cpu s':>10}{'ref s':>10}{'jax Mev/s':>12}{'ref Mev/s':>12}"
           f"{'speed-up':>10}")
     print(f"{'count+bandpass+label+stats':<34}{t_jax:>10.4f}{cpu_stage:>10.4f}{t_ref:>10.4f}{n / t_jax / 1e6:>12.1f}"
           f"{n / t_ref / 1e6:>12.1f}{t_ref / t_jax:>10.2f}")
-    print(f"components per window {n_comp.tolist()}  agree with scipy: {agree}  overflow: {bool(overflow)}")
+    print(f"components per window {n_comp.tolist()}: equal to scipy's, areas too")
     if not detail:
         return
     print(f"{'per kernel, jitted alone':<34}{'wall ms':>10}{'cpu ms':>10}{'% stage cpu':>12}")
@@ -197,20 +216,24 @@ def run_case(a, rng, duration_ms: float, detail: bool) -> None:
     cap = int(max(64, masks.reshape(cs.n_windows, -1).sum(1).max()))
     cap = 1 << (cap - 1).bit_length()
     t_lab, (labels, res) = timed(lambda: label_mask(dense, ls, max_pixels=cap), a.repeat)
-    t0 = time.perf_counter()
-    ref_labels = [ndi.label(m, structure=np.ones((3, 3)))[0] for m in masks]
-    t_sci = time.perf_counter() - t0
-    same = all(np.array_equal(np.asarray(labels[k]), ref_labels[k]) for k in range(cs.n_windows))
+    eight = np.ones((3, 3))
+    t_sci, ref_labels = best_of(lambda: [ndi.label(m, structure=eight)[0] for m in masks], a.repeat)
+    if not all(np.array_equal(np.asarray(labels[k]), ref_labels[k]) for k in range(cs.n_windows)):
+        disagree("label_mask's dense labels differ from scipy.ndimage.label's")
     per = 1e3 / cs.n_windows
     print(f"{'label per frame (dense in/out)':<34}{t_lab * per:>9.3f}m{t_sci * per:>9.3f}m"
-          f"{'':>24}{t_sci / t_lab:>10.2f}   identical labels: {same}")
+          f"{'':>24}{t_sci / t_lab:>10.2f}   labels identical")
     ids = jnp.asarray(np.flatnonzero(masks[0]).astype(np.int32))
     sparse_ids = jnp.full(cap, a.width * a.height, jnp.int32).at[: ids.size].set(ids)
-    t_sp, _ = timed(lambda: label_pixels(sparse_ids, sparse_ids < a.width * a.height, a.width, a.height, ls),
-                    a.repeat)
-    print(f"{'label per frame (sparse ids)':<34}{t_sp * 1e3:>9.3f}m{t_sci * per:>9.3f}m"
-          f"{'':>24}{t_sci * per / 1e3 / t_sp:>10.2f}")
-    print("(m = milliseconds per frame; speed-up = reference time / jax time, same run)")
+    t_sp, sp = timed(lambda: label_pixels(sparse_ids, sparse_ids < a.width * a.height, a.width, a.height, ls),
+                     a.repeat)
+    t_sci0, ref0 = best_of(lambda: ndi.label(masks[0], structure=eight)[0], a.repeat)
+    if not np.array_equal(np.asarray(sp.labels)[: ids.size], ref0.ravel()[np.asarray(ids)]):
+        disagree("label_pixels' labels of the first frame differ from scipy.ndimage.label's")
+    print(f"{'label first frame (sparse ids)':<34}{t_sp * 1e3:>9.3f}m{t_sci0 * 1e3:>9.3f}m"
+          f"{'':>24}{t_sci0 / t_sp:>10.2f}   labels identical")
+    print("(m = milliseconds per frame; speed-up = reference time / jax time, both warm, best of "
+          f"{a.repeat}, same run)")
 
 
 def main() -> None:
