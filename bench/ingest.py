@@ -7,8 +7,9 @@ cross the 24-bit time wrap. Then, each in its own child process (so peak RSS is 
 read with os.wait4): our decoder in-process with the page cache warm and cold, expelliarmus and
 evlib the same way, `evproc.ingest.ingest` in-process (timed without interpreter start-up) with
 zarr's array writes and with direct chunk writes (StoreSettings.chunk_writes), and `evproc ingest`
-as a whole process, also on a 2-event file, whose cost (start-up: imports, numba's cache) is then
-taken off to give the whole process's rate past start-up. Prints a table and ratios; the
+as a whole process (its rate divides the events its store records), also on a 2-event file, whose
+cost (start-up: imports, numba's cache) is then taken off to give the whole process's rate past
+start-up. Prints a table and ratios; the
 'CPU s/100M' column (all threads of the process) is the figure that holds under load.
 
 Usage: python bench/ingest.py [--events N] [--no-evlib] [--no-cold] [--repeats R] [--file RAW]
@@ -189,10 +190,18 @@ def _ingest(path: str) -> dict:
     store = DATA_DIR / "bench_ingest.zarr"
     _, wall, rss_kib, status, cpu_s = run_child([exe, "ingest", path, "-o", str(store), "--overwrite",
                                                  "--no-progress"])
-    shutil.rmtree(store, ignore_errors=True)
     if status:
         raise SystemExit(f"evproc ingest failed with exit {status}")
-    return {"events": -1, "seconds": wall, "cpu_s": cpu_s, "t_last_us": -1, "peak_rss_mib": rss_kib / 1024}
+    written = _store_events(store)  # the row's rate divides what the process wrote, not what was asked
+    shutil.rmtree(store, ignore_errors=True)
+    return {"events": written, "seconds": wall, "cpu_s": cpu_s, "t_last_us": -1, "peak_rss_mib": rss_kib / 1024}
+
+
+def _store_events(store: Path) -> int:
+    """The event count a finished store records (its n_events attribute)."""
+    import zarr
+
+    return int(zarr.open_group(str(store), mode="r").attrs["n_events"])
 
 
 def _ingest_start_up(_: str) -> dict:
@@ -205,7 +214,6 @@ def _ingest_start_up(_: str) -> dict:
         w.write(Events.from_arrays([1, 2], [1, 2], [1, 2], [0, 1]))
     result = _ingest(str(tiny))
     shutil.rmtree(tiny.parent)
-    result["events"] = 2
     return result
 
 
@@ -271,7 +279,7 @@ def run_child(argv: list[str]) -> tuple[str, float, int, int, float]:
         return out.read(), wall, usage.ru_maxrss, proc.returncode, usage.ru_utime + usage.ru_stime
 
 
-def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
+def measure(kind: str, path: Path, cold: bool) -> dict:
     how = drop_cache(path) if cold else "warm"
     out, _, _, status, _ = run_child([sys.executable, __file__, "--worker", kind, str(path)])
     name = {"ingest": "evproc ingest", "ingest-zarr": "ingest() zarr", "ingest-direct": "ingest() direct",
@@ -279,8 +287,6 @@ def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
     if status:
         return {"name": name, "cache": how, "error": f"exit {status}"}
     result = json.loads(out.strip().splitlines()[-1])
-    if result["events"] < 0:
-        result["events"] = n_events
     result.update(name=name, cache=how)
     return result
 
@@ -317,7 +323,7 @@ def main() -> int:
     DATA_DIR.mkdir(exist_ok=True)
     if args.file is not None:
         path = args.file.resolve()
-        args.events = _count_events(path)  # the whole-process rows report no count of their own
+        args.events = _count_events(path)  # for the file line; each row reports its own count
     else:
         path = DATA_DIR / f"led_evt3_{args.events}_s{args.seed}.raw"
         if not path.exists():
@@ -331,19 +337,19 @@ def main() -> int:
     kinds = ["ours", "ours-2-threads", "expelliarmus"] + ([] if args.no_evlib else ["evlib"])
     for kind in kinds:
         repeats = 1 if kind == "evlib" else args.repeats
-        warm = [measure(kind, path, False, args.events) for _ in range(repeats)]
+        warm = [measure(kind, path, False) for _ in range(repeats)]
         rows.append(min(warm, key=lambda r: r.get("seconds", np.inf)))
         if not args.no_cold and kind not in ("evlib", "ours-2-threads"):
-            rows.append(measure(kind, path, True, args.events))
+            rows.append(measure(kind, path, True))
     for kind in ("ingest-zarr", "ingest-direct"):
-        rows.append(min((measure(kind, path, False, args.events) for _ in range(args.repeats)),
+        rows.append(min((measure(kind, path, False) for _ in range(args.repeats)),
                         key=lambda r: r.get("seconds", np.inf)))
     start_up = None
     if ingest_available():
-        start_up = measure("ingest-start-up", path, False, args.events)
-        rows.append(measure("ingest", path, False, args.events))
+        start_up = measure("ingest-start-up", path, False)
+        rows.append(measure("ingest", path, False))
         if not args.no_cold:
-            rows.append(measure("ingest", path, True, args.events))
+            rows.append(measure("ingest", path, True))
     else:
         rows.append({"name": "evproc ingest", "cache": "-", "error": "`evproc ingest` is not available yet"})
     ours_warm = rows[0]["events"] / rows[0]["seconds"]

@@ -4,7 +4,9 @@ memory of every process, at several recording sizes and worker counts. Appends t
 
 Each stage runs as the real CLI in a subprocess while a sampler thread walks the process tree
 (psutil) every 0.1 s and keeps each process's peak RSS, so dask worker processes are counted too.
-The anchor of the "scaling" ratio is the 1-worker run measured in the same invocation.
+The anchor of the "scaling" ratio is the 1-worker run measured in the same invocation. Events/s
+divide the events each stage actually handled: the simulator's store for simulate, the ingested
+store's count (its n_events attribute) for ingest and run; evaluate reads poses, so it has none.
 
 Usage:
   python bench/scale.py --durations 2,8 --rate-scale 35 --workers 1,2     # ~0.1 and ~0.5 GB
@@ -118,7 +120,8 @@ def one_flight(work: Path, duration_s: float, rate_scale: float, workers: list[i
         rows.append(r | {"events": n})
     store = work / f"ingested_{duration_s:g}s.zarr"
     r = stage("ingest", ["ingest", str(sim / "recording.raw"), "-o", str(store), "--overwrite", "--no-progress"], log)
-    rows.append(r | {"events": n})
+    n_store = n_events(store)  # what ingest wrote and every run reads, not what the simulator meant to write
+    rows.append(r | {"events": n_store})
     # Warm-up runs fill JAX's persistent compilation cache with this flight's layouts (in-process and
     # dask workers compile with different XLA flags, so one each), so timed runs measure the steady
     # state; their row shows what a first run on a machine pays.
@@ -129,7 +132,7 @@ def one_flight(work: Path, duration_s: float, rate_scale: float, workers: list[i
         }, platform, batch_windows)
         r = stage(f"warm-up run ({'in-process' if w == 0 else '1 worker'}, compiles)",
                   ["run", str(config), "--workers", str(w), "--overwrite", "--no-progress"], log, platform)
-        rows.append(r | {"events": n})
+        rows.append(r | {"events": n_store})
     for w in workers:
         out = work / f"run_{duration_s:g}s_w{w}"
         config = run_config(work / f"run_{duration_s:g}s_w{w}.yaml", {
@@ -138,13 +141,13 @@ def one_flight(work: Path, duration_s: float, rate_scale: float, workers: list[i
         where = "in-process" if w == 0 else f"{w} worker{'s' if w > 1 else ''}"
         r = stage(f"run ({where}{', ' + platform if platform != 'cpu' else ''})",
                   ["run", str(config), "--workers", str(w), "--overwrite", "--no-progress"], log, platform)
-        rows.append(r | {"events": n, "workers": w})
+        rows.append(r | {"events": n_store, "workers": w})
     r = stage("evaluate", ["evaluate", str(out / "poses.parquet"), "--gt", str(sim / "gnss.nmea"), "--camera-pose",
                            str(sim / "camera_pose.yaml"), "--visibility", str(sim / "visibility.csv"), "--json"], log)
-    rows.append(r | {"events": n})
+    rows.append(r | {"events": None})  # evaluate reads poses, not events: no events/s for it
     for row in rows:
         row["duration_s"], row["raw_gb"] = duration_s, raw_gb
-        row["mev_per_s"] = row["events"] / row["wall_s"] / 1e6
+        row["mev_per_s"] = None if row["events"] is None else row["events"] / row["wall_s"] / 1e6
     return rows
 
 
@@ -152,11 +155,13 @@ def table(rows: list[dict]) -> list[str]:
     lines = ["| flight s | RAW GB | events | stage | wall s | M ev/s | CPU s (all procs) | peak RSS max MB | "
              "peak RSS sum MB | procs |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['duration_s']:g} | {r['raw_gb']:.2f} | {r['events'] / 1e6:.1f} M | {r['stage']} | "
-                     f"{r['wall_s']:.1f} | {r['mev_per_s']:.1f} | {r['cpu_s']:.1f} | {r['peak_rss_max_mb']:.0f} | "
+        events = "-" if r["events"] is None else f"{r['events'] / 1e6:.1f} M"
+        rate = "-" if r["mev_per_s"] is None else f"{r['mev_per_s']:.1f}"
+        lines.append(f"| {r['duration_s']:g} | {r['raw_gb']:.2f} | {events} | {r['stage']} | "
+                     f"{r['wall_s']:.1f} | {rate} | {r['cpu_s']:.1f} | {r['peak_rss_max_mb']:.0f} | "
                      f"{r['peak_rss_sum_mb']:.0f} | {r['n_procs']} |")
     runs = {(r["duration_s"], r["workers"]): r["wall_s"] for r in rows if "workers" in r}
-    events = {r["duration_s"]: r["events"] for r in rows}
+    events = {r["duration_s"]: r["events"] for r in rows if "workers" in r}
     durations = sorted({k[0] for k in runs})
     for w in sorted({k[1] for k in runs}):
         have = [d for d in durations if (d, w) in runs]
