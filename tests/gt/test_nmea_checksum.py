@@ -101,3 +101,36 @@ def test_lower_and_upper_case_agree_with_pynmea2(tmp_path, rng):
     path.write_bytes(("\r\n".join(lines) + "\r\n").encode("ascii"))
     track, stats = read_nmea(path)
     assert stats.checksum_errors == 0 and stats.kept == len(track) == n
+
+
+def _with_checksum_nibble(line: str, low: int) -> tuple[str, int]:
+    """``line`` with its HDOP field changed so that its true checksum's low nibble is ``low`` and its
+    high nibble is at least 1; returns the sentence without '*hh' and the checksum."""
+    fields = line[1:line.index("*")].split(",")
+    for hdop in range(100, 1000):
+        fields[8] = f"{hdop / 100:.2f}"
+        body = ",".join(fields)
+        cs = pynmea2.NMEASentence.checksum(body)
+        if cs % 16 == low and cs >= 16:
+            return "$" + body, cs
+    raise AssertionError("no HDOP gives that checksum")
+
+
+def test_non_hex_digits_next_to_the_hex_ranges_are_rejected(tmp_path, rng):
+    # Characters just outside 0-9 / A-F / a-f, placed where they would give the right value if a
+    # range bound were off by one ('G' read as 16, ':' as 10, '@' and '`' as 9): never accepted.
+    n = 24
+    path, lines = _log(tmp_path, rng, n)
+    expect_t = np.array(sorted(read_nmea(path)[0].t_s))
+    cases = [(0, lambda cs: f"{cs // 16 - 1:X}G"), (0, lambda cs: f"{cs // 16 - 1:X}g"),
+             (10, lambda cs: f"{cs // 16:X}:"), (9, lambda cs: f"{cs // 16:X}@"), (9, lambda cs: f"{cs // 16:X}`")]
+    bad = []
+    for j, (low, text) in enumerate(cases):
+        k = 3 * j + 1
+        body, cs = _with_checksum_nibble(lines[2 * k + 1], low)
+        lines[2 * k + 1] = f"{body}*{text(cs)}"
+        bad.append(k)
+    path.write_bytes(("\r\n".join(lines) + "\r\n").encode("ascii"))
+    track, stats = read_nmea(path)
+    assert stats.checksum_errors == len(bad) and stats.kept == n - len(bad)
+    np.testing.assert_array_equal(track.t_s, np.delete(expect_t, bad))
