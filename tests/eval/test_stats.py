@@ -81,3 +81,18 @@ def test_detection_rate_on_the_window_grid_matches_brute_force(rng, hop, length)
     assert got["n_visible"] == len(vis_w)
     assert got["n_detected"] == sum(k in pose_k for k in vis_w)
     assert got["n_not_visible_with_pose"] == len(pose_k - set(vis_w))
+
+
+@pytest.mark.parametrize("n", [1, 64, 65, 129])
+def test_roll_and_pitch_errors_against_scipy(rng, n):
+    # Unrelated random attitudes (roll and pitch of est and gt all differ), at sizes on both sides
+    # of the kernel's power-of-two padding: each error is est's angle minus gt's, wrapped, per
+    # scipy's intrinsic ZYX decomposition.
+    gt = Rotation.random(n, random_state=rng.integers(1 << 31))
+    est = Rotation.random(n, random_state=rng.integers(1 << 31))
+    err = st.attitude_errors_deg(est.as_quat(), gt.as_quat())
+    e_est, e_gt = est.as_euler("ZYX"), gt.as_euler("ZYX")
+    wrap = lambda a: np.degrees((a + np.pi) % (2 * np.pi) - np.pi)  # noqa: E731
+    np.testing.assert_allclose(err["roll"], wrap(e_est[:, 2] - e_gt[:, 2]), atol=1e-7)
+    np.testing.assert_allclose(err["pitch"], wrap(e_est[:, 1] - e_gt[:, 1]), atol=1e-7)
+    np.testing.assert_allclose(err["angle"], np.degrees((gt.inv() * est).magnitude()), atol=1e-7)
