@@ -353,7 +353,9 @@ def main() -> int:
     else:
         rows.append({"name": "evproc ingest", "cache": "-", "error": "`evproc ingest` is not available yet"})
     ours_warm = rows[0]["events"] / rows[0]["seconds"]
-    ex_warm = next((r for r in rows if r["name"] == "expelliarmus" and r["cache"] == "warm" and "error" not in r), None)
+    n_file = rows[0]["events"]  # our decoder's count: the reference every other row must match
+    ex_warm = next((r for r in rows if r["name"] == "expelliarmus" and r["cache"] == "warm" and "error" not in r
+                    and r["events"] == n_file), None)
     ex_cpu = ex_warm["events"] / ex_warm["cpu_s"] if ex_warm else float("nan")
     print(f"\n{'decoder':<15} {'cache':<12} {'M events':>9} {'wall s':>8} {'M ev/s':>8} {'CPU s':>7} "
           f"{'CPU s/100M':>10} {'M ev/CPU-s':>10} {'peak MiB':>9} {'ours/this':>9} {'CPU-rate/expelliarmus':>21}"
@@ -366,10 +368,13 @@ def main() -> int:
         if rate == 0:
             print(f"{r['name']:<15} {r['cache']:<12} decoded no events")
             continue
+        # Ratios only between rows that handled the same events (a decoder that stops early has none).
+        same = r["events"] == n_file
+        ratios = (f"{ours_warm / rate:9.2f} {r['events'] / r['cpu_s'] / ex_cpu:21.2f}" if same
+                  else f"{'-':>9} {'-':>21}")
         print(f"{r['name']:<15} {r['cache']:<12} {r['events'] / 1e6:9.1f} {r['seconds']:8.2f} {rate / 1e6:8.1f} "
               f"{r['cpu_s']:7.2f} {r['cpu_s'] / r['events'] * 1e8:10.2f} {r['events'] / r['cpu_s'] / 1e6:10.1f} "
-              f"{r['peak_rss_mib']:9.0f} "
-              f"{ours_warm / rate:9.2f} {r['events'] / r['cpu_s'] / ex_cpu:21.2f}  {r['t_last_us']}")
+              f"{r['peak_rss_mib']:9.0f} {ratios}  {r['t_last_us']}")
     if start_up is not None and "error" not in start_up:
         print(f"\n`evproc ingest` start-up (a 2-event file): {start_up['seconds']:.2f} s wall, "
               f"{start_up['cpu_s']:.2f} CPU-s, {start_up['peak_rss_mib']:.0f} MiB peak")
@@ -378,11 +383,15 @@ def main() -> int:
                 print(f"`evproc ingest` ({r['cache']}) past start-up: "
                       f"{r['events'] / (r['seconds'] - start_up['seconds']) / 1e6:.1f} M events/s, "
                       f"{(r['cpu_s'] - start_up['cpu_s']) / r['events'] * 1e8:.2f} CPU-s per 100 M events")
+    ours_rows = ("ours-2-threads", "ingest() zarr", "ingest() direct", "evproc ingest")
     for r in rows:
-        if "error" not in r and r["events"] != rows[0]["events"]:
-            print(f"{r['name']} ({r['cache']}) decoded {r['events']:,} of the file's {rows[0]['events']:,} events "
-                  "(it stops early, e.g. at an EXT_TRIGGER word, which expelliarmus rejects): its rate covers "
-                  "only that part")
+        if "error" not in r and r["events"] != n_file:
+            if r["name"] in ours_rows:
+                print(f"bench/ingest.py: FAIL: {r['name']} ({r['cache']}) handled {r['events']:,} events, our decoder "
+                      f"{n_file:,}; no ratio is meaningful", file=sys.stderr)
+                return 1
+            print(f"{r['name']} ({r['cache']}) decoded {r['events']:,} of the file's {n_file:,} events "
+                  "(it stops early, e.g. at an EXT_TRIGGER word, which expelliarmus rejects): no ratio for it")
     print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall-clock rates are shared-machine "
           "rates; 'M ev/CPU-s' divides by the process's own CPU time (ingest: all its threads).")
     print("t_last_us differs where a decoder mis-times EVT 3.0: expelliarmus adds 4096 us per TIME_LOW "
