@@ -116,8 +116,8 @@ def test_csv_detections_give_triangulated_poses(rng, tmp_path, method, rig):
     path = tmp_path / "det.csv"
     path.write_text("\n".join(lines) + "\n")
     det = load_detections_csv(path, len(T))
-    model = StereoModel(cameras=(cam,) * len(T), T_ci_c0=T_model, detector="csv", detector_settings=None, detector_models=(),
-                        led_ids=np.arange(4), led_positions_m=leds, detections=det)
+    model = StereoModel(cameras=(cam,) * len(T), T_ci_c0=T_model, detector="csv", detector_settings=None,
+                        detector_models=(), led_ids=np.arange(4), led_positions_m=leds, detections=det)
     poses, _ = split_table(process_chunk([], t0_us=0, n_windows=5, settings=StereoSettings(source="csv", method=method),
                                          window_us=20_000, step_us=20_000, model=model))
     assert poses["valid"].all() and poses["n_leds"].tolist() == [4, 4, 3, 4, 4]
