@@ -7,8 +7,9 @@ cross the 24-bit time wrap. Then, each in its own child process (so peak RSS is 
 read with os.wait4): our decoder in-process with the page cache warm and cold, expelliarmus and
 evlib the same way, `evproc.ingest.ingest` in-process (timed without interpreter start-up) with
 zarr's array writes and with direct chunk writes (StoreSettings.chunk_writes), and `evproc ingest`
-as a whole process, also on a 2-event file, whose cost (start-up: imports, numba's cache) is then
-taken off to give the whole process's rate past start-up. Prints a table and ratios; the
+as a whole process (its rate divides the events its store records), also on a 2-event file, whose
+cost (start-up: imports, numba's cache) is then taken off to give the whole process's rate past
+start-up. Prints a table and ratios; the
 'CPU s/100M' column (all threads of the process) is the figure that holds under load.
 
 ``--bag`` adds the ROS bag rows: the same file's EVT 3.0 payload cut into
@@ -199,10 +200,18 @@ def _ingest(path: str) -> dict:
     store = DATA_DIR / "bench_ingest.zarr"
     _, wall, rss_kib, status, cpu_s = run_child([exe, "ingest", path, "-o", str(store), "--overwrite",
                                                  "--no-progress"])
-    shutil.rmtree(store, ignore_errors=True)
     if status:
         raise SystemExit(f"evproc ingest failed with exit {status}")
-    return {"events": -1, "seconds": wall, "cpu_s": cpu_s, "t_last_us": -1, "peak_rss_mib": rss_kib / 1024}
+    written = _store_events(store)  # the row's rate divides what the process wrote, not what was asked
+    shutil.rmtree(store, ignore_errors=True)
+    return {"events": written, "seconds": wall, "cpu_s": cpu_s, "t_last_us": -1, "peak_rss_mib": rss_kib / 1024}
+
+
+def _store_events(store: Path) -> int:
+    """The event count a finished store records (its n_events attribute)."""
+    import zarr
+
+    return int(zarr.open_group(str(store), mode="r").attrs["n_events"])
 
 
 def _ingest_start_up(_: str) -> dict:
@@ -215,7 +224,6 @@ def _ingest_start_up(_: str) -> dict:
         w.write(Events.from_arrays([1, 2], [1, 2], [1, 2], [0, 1]))
     result = _ingest(str(tiny))
     shutil.rmtree(tiny.parent)
-    result["events"] = 2
     return result
 
 
@@ -333,7 +341,7 @@ def run_child(argv: list[str]) -> tuple[str, float, int, int, float]:
         return out.read(), wall, usage.ru_maxrss, proc.returncode, usage.ru_utime + usage.ru_stime
 
 
-def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
+def measure(kind: str, path: Path, cold: bool) -> dict:
     how = drop_cache(path) if cold else "warm"
     out, _, _, status, _ = run_child([sys.executable, __file__, "--worker", kind, str(path)])
     name = {"ingest": "evproc ingest", "ingest-zarr": "ingest() zarr", "ingest-direct": "ingest() direct",
@@ -341,8 +349,6 @@ def measure(kind: str, path: Path, cold: bool, n_events: int) -> dict:
     if status:
         return {"name": name, "cache": how, "error": f"exit {status}"}
     result = json.loads(out.strip().splitlines()[-1])
-    if result["events"] < 0:
-        result["events"] = n_events
     result.update(name=name, cache=how)
     return result
 
@@ -382,7 +388,7 @@ def main() -> int:
     DATA_DIR.mkdir(exist_ok=True)
     if args.file is not None:
         path = args.file.resolve()
-        args.events = _count_events(path)  # the whole-process rows report no count of their own
+        args.events = _count_events(path)  # for the file line; each row reports its own count
     else:
         path = DATA_DIR / f"led_evt3_{args.events}_s{args.seed}.raw"
         if not path.exists():
@@ -396,28 +402,30 @@ def main() -> int:
     kinds = ["ours", "ours-2-threads", "expelliarmus"] + ([] if args.no_evlib else ["evlib"])
     for kind in kinds:
         repeats = 1 if kind == "evlib" else args.repeats
-        warm = [measure(kind, path, False, args.events) for _ in range(repeats)]
+        warm = [measure(kind, path, False) for _ in range(repeats)]
         rows.append(min(warm, key=lambda r: r.get("seconds", np.inf)))
         if not args.no_cold and kind not in ("evlib", "ours-2-threads"):
-            rows.append(measure(kind, path, True, args.events))
+            rows.append(measure(kind, path, True))
     for kind in ("ingest-zarr", "ingest-direct"):
-        rows.append(min((measure(kind, path, False, args.events) for _ in range(args.repeats)),
+        rows.append(min((measure(kind, path, False) for _ in range(args.repeats)),
                         key=lambda r: r.get("seconds", np.inf)))
     if args.bag:
         bag = bag_of(path, args.packet_bytes)
         for kind in ("bag", "ingest-bag"):
-            rows.append(min((measure(kind, bag, False, args.events) for _ in range(args.repeats)),
+            rows.append(min((measure(kind, bag, False) for _ in range(args.repeats)),
                             key=lambda r: r.get("seconds", np.inf)))
     start_up = None
     if ingest_available():
-        start_up = measure("ingest-start-up", path, False, args.events)
-        rows.append(measure("ingest", path, False, args.events))
+        start_up = measure("ingest-start-up", path, False)
+        rows.append(measure("ingest", path, False))
         if not args.no_cold:
-            rows.append(measure("ingest", path, True, args.events))
+            rows.append(measure("ingest", path, True))
     else:
         rows.append({"name": "evproc ingest", "cache": "-", "error": "`evproc ingest` is not available yet"})
     ours_warm = rows[0]["events"] / rows[0]["seconds"]
-    ex_warm = next((r for r in rows if r["name"] == "expelliarmus" and r["cache"] == "warm" and "error" not in r), None)
+    n_file = rows[0]["events"]  # our decoder's count: the reference every other row must match
+    ex_warm = next((r for r in rows if r["name"] == "expelliarmus" and r["cache"] == "warm" and "error" not in r
+                    and r["events"] == n_file), None)
     ex_cpu = ex_warm["events"] / ex_warm["cpu_s"] if ex_warm else float("nan")
     print(f"\n{'decoder':<15} {'cache':<12} {'M events':>9} {'wall s':>8} {'M ev/s':>8} {'CPU s':>7} "
           f"{'CPU s/100M':>10} {'M ev/CPU-s':>10} {'peak MiB':>9} {'ours/this':>9} {'CPU-rate/expelliarmus':>21}"
@@ -430,10 +438,13 @@ def main() -> int:
         if rate == 0:
             print(f"{r['name']:<15} {r['cache']:<12} decoded no events")
             continue
+        # Ratios only between rows that handled the same events (a decoder that stops early has none).
+        same = r["events"] == n_file
+        ratios = (f"{ours_warm / rate:9.2f} {r['events'] / r['cpu_s'] / ex_cpu:21.2f}" if same
+                  else f"{'-':>9} {'-':>21}")
         print(f"{r['name']:<15} {r['cache']:<12} {r['events'] / 1e6:9.1f} {r['seconds']:8.2f} {rate / 1e6:8.1f} "
               f"{r['cpu_s']:7.2f} {r['cpu_s'] / r['events'] * 1e8:10.2f} {r['events'] / r['cpu_s'] / 1e6:10.1f} "
-              f"{r['peak_rss_mib']:9.0f} "
-              f"{ours_warm / rate:9.2f} {r['events'] / r['cpu_s'] / ex_cpu:21.2f}  {r['t_last_us']}")
+              f"{r['peak_rss_mib']:9.0f} {ratios}  {r['t_last_us']}")
     if start_up is not None and "error" not in start_up:
         print(f"\n`evproc ingest` start-up (a 2-event file): {start_up['seconds']:.2f} s wall, "
               f"{start_up['cpu_s']:.2f} CPU-s, {start_up['peak_rss_mib']:.0f} MiB peak")
@@ -450,11 +461,15 @@ def main() -> int:
                 print(f"{bag_row} / {raw_row} (same events, {args.packet_bytes} B packets): "
                       f"{b['events'] / b['seconds'] / (r['events'] / r['seconds']):.2f} of the RAW file's "
                       f"events/s ({b['events'] / b['cpu_s'] / (r['events'] / r['cpu_s']):.2f} per CPU-s)")
+    ours_rows = ("ours-2-threads", "ingest() zarr", "ingest() direct", "evproc ingest", "bag decode", "ingest() bag")
     for r in rows:
-        if "error" not in r and r["events"] != rows[0]["events"]:
-            print(f"{r['name']} ({r['cache']}) decoded {r['events']:,} of the file's {rows[0]['events']:,} events "
-                  "(it stops early, e.g. at an EXT_TRIGGER word, which expelliarmus rejects): its rate covers "
-                  "only that part")
+        if "error" not in r and r["events"] != n_file:
+            if r["name"] in ours_rows:
+                print(f"bench/ingest.py: FAIL: {r['name']} ({r['cache']}) handled {r['events']:,} events, our decoder "
+                      f"{n_file:,}; no ratio is meaningful", file=sys.stderr)
+                return 1
+            print(f"{r['name']} ({r['cache']}) decoded {r['events']:,} of the file's {n_file:,} events "
+                  "(it stops early, e.g. at an EXT_TRIGGER word, which expelliarmus rejects): no ratio for it")
     print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall-clock rates are shared-machine "
           "rates; 'M ev/CPU-s' divides by the process's own CPU time (ingest: all its threads).")
     print("t_last_us differs where a decoder mis-times EVT 3.0: expelliarmus adds 4096 us per TIME_LOW "
