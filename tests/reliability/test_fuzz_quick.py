@@ -49,6 +49,8 @@ def test_raw_decoders_survive_fuzzing(fmt):
 
 def test_nmea_reader_survives_fuzzing():
     seeds = fc.nmea_seeds()
+    for seed in seeds:
+        fc.nmea_target(seed)  # first calls (imports, caches) outside the deadline: 2.6 s on a loaded machine
 
     @settings(QUICK, max_examples=100)
     @given(fc.fuzz_inputs(seeds, 2048))
