@@ -158,6 +158,23 @@ def x500_marker(freqs_hz: tuple[float, ...] = (4000.0, 2000.0, 4000.0 / 3.0, 100
     return Marker(type="leds", name="x500-uvdar", leds=tuple(leds))
 
 
+OCTO_FREQS_HZ = (4000.0, 3200.0, 2500.0, 2000.0, 1600.0, 1250.0, 1000.0, 800.0)
+"""LED frequencies of the LED-dense octocopter, Hz: neighbours 1.25-1.28x apart, above the 1.19x that
+the constellation pipeline's freq_tolerance 0.08 needs to tell them apart."""
+
+
+def octo_marker(freqs_hz: tuple[float, ...] = OCTO_FREQS_HZ, arm_m: float = 0.35) -> Marker:
+    """LED-dense marker: an X8-like octocopter (0.7 m wheelbase) with one UV LED group per arm tip, the
+    arms 45 deg apart, so 4-6 groups face the camera at once and their blobs are large when near."""
+    leds = []
+    for i, f in enumerate(freqs_hz):
+        ang = np.deg2rad(22.5 + 45.0 * i)
+        d = np.array([np.cos(ang), np.sin(ang), 0.0])
+        leds.append(Led(id=i, name=f"arm_{i}", position_m=np.array([arm_m * d[0], arm_m * d[1], -0.02]), normal=d,
+                        freq_hz=f, duty=0.5, phase=0.0))
+    return Marker(type="leds", name="octo-dense", leds=tuple(leds))
+
+
 def ring_marker(diameter_m: float = 0.61, freq_hz: float = 40.0, n_leds: int = 24) -> Marker:
     """The ring-marker papers' 0.61 m (2 ft) LED ring about the airframe, blinking at 40 Hz."""
     return Marker(type="ring", name="ring-0.61m",
@@ -169,6 +186,10 @@ def make_scene(name: str, **overrides) -> SceneSettings:
     """The preset ``name`` with ``SceneSettings`` fields replaced by ``overrides``."""
     if name == "uvdar":
         base = SceneSettings(name="uvdar", marker=x500_marker(),
+                             trajectory=TrajectorySettings(kind="circle", speed_mps=2.0, size_m=1.5))
+    elif name == "octo":
+        # LED-dense (issue 18): most events come from 8 large, near LED blobs, not from noise.
+        base = SceneSettings(name="octo", marker=octo_marker(), range_m=5.0,
                              trajectory=TrajectorySettings(kind="circle", speed_mps=2.0, size_m=1.5))
     elif name == "ring":
         base = SceneSettings(
