@@ -42,9 +42,11 @@ class Pose:
     """LEDs used."""
     ambiguous: bool
     """Another pose explains the blobs about as well."""
+    q_xyzw: tuple[float, float, float, float] | None = None
+    """Quaternion of R_cam_body as :func:`quaternion_xyzw` gives it, if already computed."""
 
     def as_row(self) -> dict[str, object]:
-        qx, qy, qz, qw = quaternion_xyzw(self.R_cam_body)
+        qx, qy, qz, qw = self.q_xyzw if self.q_xyzw is not None else quaternion_xyzw(self.R_cam_body)
         x, y, z = (float(v) for v in self.t_cam_body)
         return dict(x_m=x, y_m=y, z_m=z, distance_m=float(np.linalg.norm(self.t_cam_body)), qx=qx, qy=qy,
                     qz=qz, qw=qw, n_leds=self.n_leds, residual_px=self.residual_px,
@@ -60,35 +62,25 @@ def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(np.asarray(_from_matrix(np.asarray(R, np.float64))).tolist())
 
 
-def _hypotheses(bearings: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All valid P3P solutions over LED triples: R (H, 3, 3), t (H, 3)."""
-    triples = np.array(list(combinations(range(len(points)), 3)))
-    R, t, ok = p3p(bearings[triples], points[triples])
-    R, t, ok = np.asarray(R).reshape(-1, 3, 3), np.asarray(t).reshape(-1, 3), np.asarray(ok).reshape(-1)
-    return R[ok], t[ok]
-
-
-def _scores(camera: Camera, R, t, pixels, points, normals, min_facing_cos: float):
-    """(rms (H,) px, plausible (H,) bool, facing (H,) mean cosine) of pose hypotheses.
+def _scores(camera: Camera, R, t, pixels, points, normals, min_facing_cos):
+    """(rms (H,) px, plausible (H,) bool, facing (H,) mean cosine) of pose hypotheses (inside jit).
 
     Plausible: every LED in front of the camera, projecting inside the model's domain, and its
     emission axis turned towards the camera by a cosine >= min_facing_cos.
     """
-    p_cam = np.einsum("hij,nj->hni", R, points) + t[:, None, :]
+    p_cam = jnp.einsum("hij,nj->hni", R, points) + t[:, None, :]
     uv, ok = project(camera, p_cam)
-    uv, ok = np.asarray(uv), np.asarray(ok)
-    n_cam = np.einsum("hij,nj->hni", R, normals)
-    cos = np.einsum("hni,hni->hn", n_cam, -p_cam) / np.maximum(np.linalg.norm(p_cam, axis=-1), 1e-12)
-    plausible = np.all(ok & (p_cam[..., 2] > 0) & (cos >= min_facing_cos), axis=1)
-    rms = np.sqrt(np.mean(np.sum((uv - pixels[None]) ** 2, axis=-1), axis=1))
-    return np.where(np.isfinite(rms), rms, np.inf), plausible, cos.mean(axis=1)
+    n_cam = jnp.einsum("hij,nj->hni", R, normals)
+    cos = jnp.einsum("hni,hni->hn", n_cam, -p_cam) / jnp.maximum(jnp.linalg.norm(p_cam, axis=-1), 1e-12)
+    plausible = jnp.all(ok & (p_cam[..., 2] > 0) & (cos >= min_facing_cos), axis=1)
+    rms = jnp.sqrt(jnp.mean(jnp.sum((uv - pixels[None]) ** 2, axis=-1), axis=1))
+    return jnp.where(jnp.isfinite(rms), rms, jnp.inf), plausible, cos.mean(axis=1)
 
 
-@partial(jax.jit, static_argnames=("settings",))
-def _refine(R, t, bearings, points, settings: PnpSettings):
+def _refine(R, t, bearings, points, iterations: int):
     mask = jnp.ones(points.shape[0], points.dtype)
-    return refine_one(R, t, points, bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True), mask,
-                       settings)[:2]
+    unit = bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True)
+    return refine_one(R, t, points, unit, mask, PnpSettings(n_iterations=iterations, loss="l2"))[:2]
 
 
 def refine_pose(R, t, bearings, points, iterations: int) -> tuple[np.ndarray, np.ndarray]:
@@ -97,44 +89,61 @@ def refine_pose(R, t, bearings, points, iterations: int) -> tuple[np.ndarray, np
     The kernel's PnP refinement (``evproc.kernels.pnp``) with a plain least-squares loss: the
     hypothesis it starts from was already chosen by the visibility test, so no robust loss is needed.
     """
-    R, t = _refine(jnp.asarray(R, jnp.float64), jnp.asarray(t, jnp.float64), jnp.asarray(bearings, jnp.float64),
-                   jnp.asarray(points, jnp.float64), PnpSettings(n_iterations=iterations, loss="l2"))
+    f64 = partial(np.asarray, dtype=np.float64)
+    R, t = _refine_jit(f64(R), f64(t), f64(bearings), f64(points), iterations)
     return np.asarray(R), np.asarray(t)
+
+
+_refine_jit = jax.jit(_refine, static_argnames=("iterations",))
+
+
+@partial(jax.jit, static_argnames=("iterations",))
+def _solve(camera: Camera, pixels, points, normals, min_facing_cos, max_residual_px, ambiguity_ratio, *,
+           iterations: int):
+    """The whole of :func:`solve_constellation` for n = len(points) LEDs as one program (one dispatch
+    per window instead of ~8 small ones: 5-7 -> ~1 CPU-ms per window, bench/pipeline.py).
+
+    Returns (found () bool, R (3, 3), t (3,), rms_px (), ambiguous () bool, q_xyzw (4,)).
+    """
+    n = points.shape[0]
+    bearings, ok_px = unproject(camera, pixels)
+    triples = np.array(list(combinations(range(n), 3)))
+    R, t, ok = p3p(bearings[triples], points[triples])
+    R, t, ok = R.reshape(-1, 3, 3), t.reshape(-1, 3), ok.reshape(-1)
+    rms, plausible, facing = _scores(camera, R, t, pixels, points, normals, min_facing_cos)
+    plausible &= ok  # invalid P3P roots are no hypotheses at all
+    # With 3 LEDs every P3P root reprojects exactly: rank by how squarely the LEDs face the camera.
+    # With 4+, the extra LEDs decide: rank by residual.
+    key = jnp.where(plausible, -facing if n == 3 else rms, jnp.inf)
+    best = jnp.argmin(key)
+    Rb, tb = R[best], t[best]
+    if n >= 4:
+        Rb, tb = _refine(Rb, tb, bearings, points, iterations)
+        rms_b = _scores(camera, Rb[None], tb[None], pixels, points, normals, -1.0)[0][0]
+    else:
+        rms_b = rms[best]
+    distinct = plausible & (jnp.linalg.norm(t - tb, axis=1) > 0.05 * jnp.maximum(jnp.linalg.norm(tb), 1e-9))
+    if n == 3:
+        ambiguous = jnp.any(distinct)
+    else:
+        ambiguous = jnp.any(distinct & (rms <= ambiguity_ratio * rms_b + 0.5))
+    found = jnp.all(ok_px) & jnp.any(plausible) & (rms_b <= max_residual_px)
+    return found, Rb, tb, rms_b, ambiguous, so3.from_matrix(Rb)
 
 
 def solve_constellation(camera: Camera, pixels: np.ndarray, points_body: np.ndarray, normals_body: np.ndarray,
                         settings: PoseSettings) -> Pose | None:
     """Best pose from (n, 2) identified centroids (px) and their (n, 3) LED positions/normals, n >= 3.
 
-    None when no hypothesis passes the visibility test or the residual exceeds max_residual_px.
+    Hypotheses are the P3P solutions of every LED triple, scored as the module docstring says; the
+    best (by facing with 3 LEDs, by residual with 4+) is refined with 4+ LEDs. None when a centroid
+    does not unproject, no hypothesis passes the visibility test, or the residual exceeds
+    max_residual_px.
     """
-    pixels = np.asarray(pixels, dtype=np.float64)
-    bearings, ok = unproject(camera, pixels)
-    bearings = np.asarray(bearings)
-    if not np.all(np.asarray(ok)):
+    f64 = partial(np.asarray, dtype=np.float64)
+    found, R, t, rms, ambiguous, q = jax.device_get(_solve(
+        camera, f64(pixels), f64(points_body), f64(normals_body), settings.min_facing_cos,
+        settings.max_residual_px, settings.ambiguity_ratio, iterations=settings.pnp_iterations))
+    if not found:
         return None
-    R, t = _hypotheses(bearings, points_body)
-    if len(R) == 0:
-        return None
-    rms, plausible, facing = _scores(camera, R, t, pixels, points_body, normals_body, settings.min_facing_cos)
-    if not plausible.any():
-        return None
-    # With 3 LEDs every P3P root reprojects exactly: rank by how squarely the LEDs face the camera.
-    # With 4+, the extra LEDs decide: rank by residual.
-    key = -facing if len(points_body) == 3 else rms
-    key = np.where(plausible, key, np.inf)
-    best = int(np.argmin(key))
-    Rb, tb = R[best], t[best]
-    if len(points_body) >= 4:
-        Rb, tb = refine_pose(Rb, tb, bearings, points_body, settings.pnp_iterations)
-        rms_b = float(_scores(camera, Rb[None], tb[None], pixels, points_body, normals_body, -1.0)[0][0])
-    else:
-        rms_b = float(rms[best])
-    if not rms_b <= settings.max_residual_px:
-        return None
-    distinct = plausible & (np.linalg.norm(t - tb, axis=1) > 0.05 * max(float(np.linalg.norm(tb)), 1e-9))
-    if len(points_body) == 3:
-        ambiguous = bool(distinct.any())
-    else:
-        ambiguous = bool(np.any(rms[distinct] <= settings.ambiguity_ratio * rms_b + 0.5))
-    return Pose(Rb, tb, rms_b, len(points_body), ambiguous)
+    return Pose(R, t, float(rms), len(points_body), bool(ambiguous), tuple(float(v) for v in q))
