@@ -89,23 +89,33 @@ def _pixel_frequency(chunk, slot, settings, max_pixels):
     last_start = jnp.where(n_start > 0, gather_1d(kth, n_start - 1), -1)
     prev = jnp.concatenate([jnp.full(1, -1, jnp.int32), last_start[:-1]])
     has_prev = start & ~first & (prev >= 0) & (ks[jnp.maximum(prev, 0)] == ks)
-    period = (ts - ts[jnp.maximum(prev, 0)]).astype(jnp.float64)
+    per_us = ts - ts[jnp.maximum(prev, 0)]
+    period = per_us.astype(jnp.float64)
     ok = has_prev & (period >= min_period_us) & (period <= 1e6 / s.min_freq_hz)
     pix = jnp.where(ok, ks // 2, P)
-    # Segmented median: sort samples by (pixel, period); pixel p's samples start at off[p].
+    # Segmented median: sort the samples by (pixel, period); pixel p's samples start at off[p].
     # Periods are whole microseconds below 2**31: pack (pixel, period) into one int64 key as above.
-    # Every entry keeps its pixel group (ks // 2, non-decreasing after the first sort), the
-    # entries that are no sample sorting last within it: the keys arrive sorted but for the order
-    # inside each group, which XLA's sort finishes ~1.5x faster than a shuffled array.
+    # Only the samples are sorted (burst starts after another: 21-27 % of the events of an LED-
+    # or noise-dense window), compacted in order into the smallest of N/4, N/2 or N entries that
+    # holds them. They arrive grouped by pixel (ks is sorted), unsorted only within a pixel.
     group = jnp.minimum(ks // 2, P)
-    per_us = jnp.where(ok, ts - ts[jnp.maximum(prev, 0)], jnp.iinfo(jnp.int32).max)
-    packed = jax.lax.sort((group.astype(jnp.int64) << 32) | per_us.astype(jnp.int64))
-    per = (packed & 0xFFFFFFFF).astype(jnp.float64)
     cnt = jax.ops.segment_sum(ok.astype(jnp.int32), pix, num_segments=P + 1)[:P]
-    size = jax.ops.segment_sum(jnp.ones_like(group), group, num_segments=P + 1)[:P]
-    off = jnp.cumsum(size) - size
-    lo = per[jnp.clip(off + (cnt - 1) // 2, 0, n - 1)]
-    hi = per[jnp.clip(off + cnt // 2, 0, n - 1)]
+    off = jnp.cumsum(cnt) - cnt
+    n_ok = jnp.sum(ok, dtype=jnp.int32)
+    dest = jnp.where(ok, prefix_count(ok) - 1, n)
+    value = (group.astype(jnp.int64) << 32) | per_us.astype(jnp.int64)
+
+    def median_ends(cap):
+        def run():
+            sentinel = (jnp.int64(P) << 32) | jnp.iinfo(jnp.int32).max
+            buf = scatter_1d(jnp.full(cap, sentinel, jnp.int64), jnp.where(dest < cap, dest, cap), value)
+            per = (jax.lax.sort(buf) & 0xFFFFFFFF).astype(jnp.float64)
+            return per[jnp.clip(off + (cnt - 1) // 2, 0, cap - 1)], per[jnp.clip(off + cnt // 2, 0, cap - 1)]
+        return run
+
+    caps = sorted({max(n // 4, 1), max(n // 2, 1), n})
+    tier = sum((n_ok > c).astype(jnp.int32) for c in caps[:-1])
+    lo, hi = jax.lax.switch(tier, [median_ends(c) for c in caps])
     med = jnp.where(cnt > 0, 0.5 * (lo + hi), jnp.nan)
     med_ev = jnp.concatenate([med, jnp.full(1, jnp.nan)])[pix]
     agree = ok & (jnp.abs(period - med_ev) <= s.tolerance * med_ev)

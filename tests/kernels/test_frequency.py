@@ -167,3 +167,36 @@ def test_cos_sin_turns_matches_libm(rng):
     cos, sin = (np.asarray(a) for a in cos_sin_turns(jnp.asarray(turns)))
     ang = 2 * np.pi * turns
     assert np.max(np.abs(cos - np.cos(ang))) < 2e-15 and np.max(np.abs(sin - np.sin(ang))) < 2e-15
+
+
+@pytest.mark.parametrize("burst", [1, 3, 9])
+def test_pixel_frequency_sorts_only_its_samples_exactly(rng, burst):
+    """Burst sizes that put the period samples above 1/2, between 1/4 and 1/2, and below 1/4 of
+    the events (each compacted sort size once): same result as the literal per-pixel loop."""
+    P, span_us = 5, 100_000
+    s = IntervalSettings(min_freq_hz=40.0, max_freq_hz=3000.0, tolerance=0.05, min_periods=3)
+    parts = [square_wave_events(rng, rng.uniform(60, 2500), span_us, burst=burst, jitter_us=rng.uniform(0, 40))
+             for _ in range(P)]
+    t = np.concatenate([a for a, _ in parts])
+    x = np.concatenate([np.full(a.size, k) for k, (a, _) in enumerate(parts)])
+    p = np.concatenate([b for _, b in parts])
+    order = np.argsort(t, kind="stable")
+    t, x, p = t[order], x[order], p[order]
+    ch = pad_events(t, x, np.zeros_like(x), p)
+    slot = np.where(np.asarray(ch.valid), np.asarray(ch.x), P).astype(np.int32)
+    freq, n_agree = pixel_frequency(ch, slot, s, max_pixels=P)
+    min_period = 1e6 / s.max_freq_hz
+    n_samples = 0
+    for pix in range(P):
+        periods = []
+        for pol in (0, 1):
+            ts = t[(x == pix) & (p == pol)]
+            starts = [ts[i] for i in range(ts.size) if i == 0 or ts[i] - ts[i - 1] > 0.5 * min_period]
+            periods += [b - a for a, b in zip(starts[:-1], starts[1:]) if min_period <= b - a <= 1e6 / s.min_freq_hz]
+        n_samples += len(periods)
+        med = float(np.median(periods))
+        agree = sum(abs(q - med) <= s.tolerance * med for q in periods)
+        assert int(n_agree[pix]) == agree, pix
+        assert_close(float(freq[pix]), 1e6 / med if agree >= s.min_periods else 0.0, what=f"pixel {pix}")
+    share = n_samples / ch.t_rel.shape[0]
+    assert {1: share > 0.5, 3: 0.25 < share <= 0.5, 9: share <= 0.25}[burst], share
