@@ -28,7 +28,8 @@ from distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 
 from evproc.cluster.partition import Chunk
-from evproc.cluster.workers import PinCpus, WorkerSettings, check_start_method, dask_config, worker_environment
+from evproc.cluster.workers import (PinCpus, WorkerEnvironment, WorkerSettings, check_start_method, compile_stats,
+                                    dask_config, environment_notes, worker_environment)
 from evproc.errors import ClusterError
 from evproc.fileio import atomic_write_bytes
 
@@ -78,6 +79,8 @@ class ScheduleResult:
     """Dashboard address, if one is served."""
     paths: tuple[Path, ...]
     """Chunk files in chunk order."""
+    compile_stats: dict[str, dict] = field(default_factory=dict)
+    """JAX compilation figures per process that ran chunks (``workers.compile_stats``)."""
 
 
 def chunk_path(chunks_dir: Path, chunk: Chunk) -> Path:
@@ -156,14 +159,15 @@ def run_chunks(
         if s.scheduler is None and s.n_workers == 0:
             where, dashboard = "in-process", None
             _run_in_process(fn, todo, chunks_dir, s.retries, bar)
+            stats = {"in-process": compile_stats()}
         else:
-            where, dashboard = _run_distributed(fn, todo, chunks_dir, job_key, s, bar, say)
+            where, dashboard, stats = _run_distributed(fn, todo, chunks_dir, job_key, s, bar, say)
     finally:
         bar.close()
     return ScheduleResult(
         n_chunks=len(chunks), n_computed=len(todo), n_skipped=n_skipped,
         seconds=time.perf_counter() - start, where=where, dashboard=dashboard,
-        paths=tuple(chunk_path(chunks_dir, c) for c in chunks),
+        paths=tuple(chunk_path(chunks_dir, c) for c in chunks), compile_stats=stats,
     )
 
 
@@ -183,7 +187,7 @@ def _run_in_process(fn: ChunkFn, todo: Sequence[Chunk], chunks_dir: Path, retrie
         bar.update(1)
 
 
-def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, say) -> tuple[str, str | None]:
+def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, say):
     check_start_method()
     cluster = None
     if s.scheduler is None:
@@ -207,16 +211,24 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
         with client:
             if cluster is not None and s.worker.pin_cpus and hasattr(os, "sched_getaffinity"):
                 client.register_plugin(PinCpus(s.worker.threads, sorted(os.sched_getaffinity(0))))
+            # Every worker, local or not, gets the environment a local worker starts with (as far
+            # as a running process can), the compilation cache and its hit counter included.
+            client.register_plugin(WorkerEnvironment(s.worker))
+            for addr, notes in client.run(environment_notes).items():
+                for note in notes:
+                    say(f"dask worker {addr}: {note}")
             dashboard = _dashboard(client)
             if dashboard and importlib.util.find_spec("bokeh") is None:
                 dashboard += " (status pages need bokeh>=3.1 installed on the scheduler)"
             say(f"dask: {where}; dashboard: {dashboard or 'not served'}")
             if todo:
                 _submit_and_collect(client, fn, todo, chunks_dir, job_key, s, bar)
+            # Named by position, not address: run.json holds no host names.
+            stats = {f"worker-{i}": v for i, (_, v) in enumerate(sorted(client.run(compile_stats).items()))}
     finally:
         if cluster is not None:
             cluster.close()
-    return where, dashboard
+    return where, dashboard, stats
 
 
 def _dashboard(client: Client) -> str | None:

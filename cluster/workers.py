@@ -22,13 +22,19 @@ Why each setting (see docs/cluster.md):
   ...), so ``MALLOC_ARENA_MAX=2`` bounds what a worker holds back.
 - GPU: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` stops each worker grabbing 75 % of the device,
   and ``XLA_PYTHON_CLIENT_MEM_FRACTION`` bounds what it may take when several share one GPU.
+- Workers the client did not start (``--scheduler``) get the same settings from the
+  :class:`WorkerEnvironment` plugin, at run time: what can still take effect there does (cache,
+  malloc thresholds, XLA flags before JAX's first computation, numba's threads); what needed the
+  variable before an import is named in one line per worker (:func:`environment_notes`).
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import logging
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,14 +113,66 @@ def jax_cache_environment() -> dict[str, str]:
 
 
 def enable_jax_cache() -> Path:
-    """Turn the persistent compilation cache on in this process (runs without dask workers)."""
+    """Turn the persistent compilation cache on in this process (in-process runs, and workers the
+    client did not start) and count its hits (:func:`compile_stats`)."""
     import jax
 
     cache = jax_cache_dir()
-    jax.config.update("jax_compilation_cache_dir", str(cache))
+    if jax.config.jax_compilation_cache_dir != str(cache):
+        jax.config.update("jax_compilation_cache_dir", str(cache))
+        try:  # a cache opened before at another folder would be kept (JAX opens it once per process)
+            from jax._src.compilation_cache import reset_cache
+            reset_cache()
+        except ImportError:
+            pass
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    watch_compiles()
     return cache
+
+
+_COUNTS = {"/jax/compilation_cache/compile_requests_use_cache": "requests",
+           "/jax/compilation_cache/cache_hits": "hits"}
+_SECONDS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+            "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+            "/jax/core/compile/backend_compile_duration": "compile_or_load_s"}
+_STATS: dict[str, float] = {}
+
+
+def watch_compiles() -> None:
+    """Count this process's persistent-cache requests and hits and time its tracing, lowering and
+    compiling (or cache loading), from JAX's monitoring events; once per process."""
+    if _STATS:
+        return
+    from jax import monitoring
+
+    _STATS.update({k: 0 for k in (*_COUNTS.values(), *_SECONDS.values())})
+
+    def count(event: str, **_) -> None:
+        if event in _COUNTS:
+            _STATS[_COUNTS[event]] += 1
+
+    def seconds(event: str, duration_s: float, **_) -> None:
+        if event in _SECONDS:
+            _STATS[_SECONDS[event]] += duration_s
+
+    monitoring.register_event_listener(count)
+    monitoring.register_event_duration_secs_listener(seconds)
+
+
+def compile_stats() -> dict[str, float | int]:
+    """This process's compilation figures since :func:`watch_compiles`: ``requests`` and ``hits`` of
+    the persistent cache (a request that misses is compiled and written), and the wall seconds spent
+    tracing, lowering and compiling or loading programs (one thread: about their CPU time)."""
+    return {k: (round(v, 3) if k.endswith("_s") else int(v)) for k, v in _STATS.items()}
+
+
+def summarize_compile_stats(per_process: dict[str, dict]) -> dict[str, object]:
+    """run.json's ``jax_compilation_cache`` entry: totals, hit rate, and each process's figures."""
+    requests = sum(int(s.get("requests", 0)) for s in per_process.values())
+    hits = sum(int(s.get("hits", 0)) for s in per_process.values())
+    return {"dir": str(jax_cache_dir()), "requests": requests, "hits": hits,
+            "hit_rate": round(hits / requests, 4) if requests else None, "per_process": per_process}
 
 
 def limit_heap_growth() -> bool:
@@ -171,6 +229,80 @@ class PinCpus(WorkerPlugin):
     def setup(self, worker) -> None:
         if isinstance(worker.name, int):
             pin_process(cpu_share(worker.name, self.threads, self.cpus))
+
+
+_NOTES: list[str] = []
+_log = logging.getLogger("evproc.cluster.workers")
+
+
+class WorkerEnvironment(WorkerPlugin):
+    """The worker environment applied inside workers the client did not start (``--scheduler``).
+
+    At setup, on every worker of the cluster (and on workers that join later): JAX's persistent
+    compilation cache and its hit counter, the fixed malloc thresholds (``mallopt``), numba's
+    thread count, and, while the worker has not yet run a JAX computation, the XLA flags and JAX
+    platform. A variable that only a fresh process can honour (a thread limit of a library imported
+    already, XLA flags after JAX started) gets one line in the worker's log and in
+    :func:`environment_notes`, which the client prints.
+    """
+
+    name = "evproc-worker-environment"
+
+    def __init__(self, settings: WorkerSettings | None = None, cache_dir: str | None = None) -> None:
+        self.settings = settings or WorkerSettings()
+        self.cache_dir = cache_dir if cache_dir is not None else os.environ.get("EVPROC_JAX_CACHE")
+        """The client's ``$EVPROC_JAX_CACHE``, used where the worker has none of its own."""
+
+    def setup(self, worker) -> None:
+        if self.cache_dir and not os.environ.get("EVPROC_JAX_CACHE"):
+            os.environ["EVPROC_JAX_CACHE"] = self.cache_dir
+        _NOTES.clear()
+        _NOTES.extend(apply_environment(self.settings))
+        for note in _NOTES:
+            _log.warning("evproc: %s", note)
+
+
+def apply_environment(settings: WorkerSettings | None = None) -> list[str]:
+    """Apply :func:`worker_environment` to this running process as far as it still can; the lines
+    returned name what needs a fresh process (start the worker with :func:`shell_exports`)."""
+    env = worker_environment(settings)
+    notes = []
+    late = {"OMP_NUM_THREADS": "numpy", "OPENBLAS_NUM_THREADS": "numpy", "MKL_NUM_THREADS": "numpy"}
+    for var, module in late.items():
+        if os.environ.get(var) != env[var] and module in sys.modules:
+            notes.append(f"{var}={env[var]} was not set when this worker imported {module}: it takes effect "
+                         f"only in a fresh worker started with the exports of shell_exports()")
+    started = "jax" in sys.modules and _jax_started()
+    if started and os.environ.get("XLA_FLAGS", "") != env["XLA_FLAGS"]:
+        notes.append(f"XLA_FLAGS='{env['XLA_FLAGS']}' was not set when this worker started JAX: it takes effect "
+                     f"only in a fresh worker started with the exports of shell_exports()")
+    for var, value in env.items():
+        if not (started and var.startswith(("XLA_", "JAX_PLATFORMS"))):
+            os.environ[var] = value
+    if "numba" in sys.modules:
+        import numba
+
+        numba.set_num_threads(min(settings.threads if settings else 1, numba.config.NUMBA_NUM_THREADS))
+    import jax
+
+    if not started and "JAX_PLATFORMS" in env:
+        jax.config.update("jax_platforms", env["JAX_PLATFORMS"])
+    enable_jax_cache()
+    limit_heap_growth()
+    return notes
+
+
+def _jax_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):
+        return True  # cannot tell: assume it has, so only a fresh process is promised the flags
+
+
+def environment_notes() -> list[str]:
+    """What :class:`WorkerEnvironment` could not apply in this worker (empty: everything took effect)."""
+    return list(_NOTES)
 
 
 def _xla_flags(threads: int) -> str:

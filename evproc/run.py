@@ -24,7 +24,7 @@ from evproc import outputs as out_files
 from evproc.cluster.partition import partition
 from evproc.cluster.schedule import ScheduleResult, merge_tables, run_chunks
 from evproc.cluster.tasks import MultiStoreTask, StoreTask, store_extent
-from evproc.cluster.workers import enable_jax_cache, limit_heap_growth
+from evproc.cluster.workers import enable_jax_cache, limit_heap_growth, summarize_compile_stats
 from evproc.config import RunConfig, config_to_dict
 from evproc.errors import ConfigError, PipelineError
 from evproc.pipelines.temporal import apply_temporal
@@ -250,6 +250,7 @@ def run(*, config: RunConfig, log: Callable[[str], None] | None = None) -> RunRe
                    "poses_by_n_leds": {str(k): int(v) for k, v in
                                        zip(*np.unique(poses["n_leds"], return_counts=True))}},
         "versions": _versions(),
+        "jax_compilation_cache": summarize_compile_stats(sched.compile_stats),
     }
     files.append(out / out_files.RUN_JSON)
     out_files.write_run_json(files[-1], summary)

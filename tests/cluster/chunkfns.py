@@ -39,3 +39,14 @@ def affinity(chunk: Chunk) -> dict[str, np.ndarray]:
     """The CPU affinity of the process (as a bit mask) that ran this chunk, and its pid."""
     mask = sum(1 << c for c in os.sched_getaffinity(0))
     return {"mask": np.array([mask], np.int64), "pid": np.array([os.getpid()], np.int64)}
+
+
+def jax_environment(chunk: Chunk) -> dict[str, np.ndarray]:
+    """One small jitted computation, then what the worker's JAX and environment look like."""
+    import jax
+    import jax.numpy as jnp
+
+    value = float(jax.jit(lambda x: jnp.sum(x * x))(jnp.arange(chunk.index + 3.0)))
+    env = {k: os.environ.get(k, "") for k in ("MALLOC_MMAP_THRESHOLD_", "OMP_NUM_THREADS", "XLA_FLAGS")}
+    return {"value": np.array([value]), "cache_dir": np.array([str(jax.config.jax_compilation_cache_dir)]),
+            **{k: np.array([v]) for k, v in env.items()}}

@@ -51,6 +51,7 @@ def _outputs(out: Path) -> dict[str, object]:
     summary = json.loads((out / "run.json").read_text())
     summary["config"].pop("schedule", None)
     summary["config"].pop("output", None)
+    summary.pop("jax_compilation_cache", None)  # how this run compiled, like the schedule
     digests["run.json"] = summary
     return digests
 

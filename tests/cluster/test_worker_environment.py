@@ -1,0 +1,124 @@
+"""Workers the client did not start (`dask worker` on loopback) get the local workers' environment
+from the WorkerEnvironment plugin, and every run reports its compilation-cache hits (issue 18)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import cloudpickle
+import pytest
+
+import chunkfns
+from evproc.cluster.partition import PartitionSettings, partition
+from evproc.cluster.schedule import ScheduleSettings, merge_tables, run_chunks
+from evproc.cluster.workers import MALLOC_MMAP_THRESHOLD_B, summarize_compile_stats
+
+cloudpickle.register_pickle_by_value(chunkfns)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def bare_workers(tmp_path_factory):
+    """`dask scheduler` + two `dask worker` processes on 127.0.0.1 started WITHOUT the documented
+    exports (no thread limits, no malloc settings, no cache variables), as the issue's slow run."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    drop = ("MALLOC_", "OMP_", "OPENBLAS_", "MKL_", "NUMBA_", "XLA_", "JAX_", "EVPROC_")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(drop)}
+    env["PYTHONPATH"] = os.pathsep.join(sys.path)
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", str(port), "--no-dashboard"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for _ in range(2):
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--nworkers", "1",
+             "--host", "127.0.0.1", "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    from distributed import Client
+    try:
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=90)
+        yield address
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_remote_workers_get_the_environment_and_the_cache(tmp_path, bare_workers, monkeypatch):
+    cache = tmp_path / "jax-cache"
+    monkeypatch.setenv("EVPROC_JAX_CACHE", str(cache))
+    chunks = partition(t_first_us=0, t_last_us=999_999, n_events=1000, window_us=100_000, step_us=100_000,
+                       settings=PartitionSettings(n_chunks=4))
+    notes = []
+    res = run_chunks(chunkfns.jax_environment, chunks, out_dir=tmp_path / "out", job_key="env",
+                     settings=ScheduleSettings(scheduler=bare_workers, progress=False), log=notes.append)
+    table = merge_tables(res.paths)
+    assert set(table["MALLOC_MMAP_THRESHOLD_"].tolist()) == {str(MALLOC_MMAP_THRESHOLD_B)}
+    assert set(table["OMP_NUM_THREADS"].tolist()) == {"1"}
+    # The workers had not run JAX yet, so the XLA flags took effect (no note claims otherwise).
+    assert all("intra_op_parallelism_threads=1" in f for f in table["XLA_FLAGS"].tolist())
+    assert not any("XLA_FLAGS" in n for n in notes)
+    assert set(table["cache_dir"].tolist()) == {str(cache)} and any(cache.iterdir())
+    # dask's nanny already sets the BLAS/OpenMP limits to 1 for --nthreads 1: nothing needed a restart.
+    assert not any("fresh worker" in n for n in notes)
+    assert set(res.compile_stats) == {"worker-0", "worker-1"}
+    summary = summarize_compile_stats(res.compile_stats)
+    assert summary["requests"] >= 2 and 0 <= summary["hits"] <= summary["requests"]
+
+
+_RUN = """
+import json, sys
+import jax, jax.numpy as jnp
+from evproc.cluster.workers import compile_stats, enable_jax_cache
+enable_jax_cache()
+f = jax.jit(lambda x, k: jnp.cumsum(jnp.sin(x) * k))
+for n in (10, 20, 40):
+    f(jnp.arange(float(n)), 2.0).block_until_ready()
+print(json.dumps(compile_stats()))
+"""
+
+
+def test_second_process_hits_the_persistent_cache(tmp_path):
+    env = {**os.environ, "EVPROC_JAX_CACHE": str(tmp_path / "cache")}
+    runs = [json.loads(subprocess.run([sys.executable, "-c", _RUN], env=env, check=True, capture_output=True,
+                                      text=True).stdout) for _ in range(2)]
+    first, second = runs
+    assert first["requests"] >= 3 and first["hits"] == 0
+    assert second["requests"] == first["requests"] and second["hits"] == second["requests"]
+    assert summarize_compile_stats({"in-process": second})["hit_rate"] == 1.0
+
+
+_LATE = """
+import json, os
+os.environ["OPENBLAS_NUM_THREADS"] = "4"
+import numpy, jax, jax.numpy as jnp
+jnp.ones(3).block_until_ready()  # JAX has started: its flags can no longer change
+from evproc.cluster.workers import apply_environment
+notes = apply_environment()
+print(json.dumps({"notes": notes, "cache": jax.config.jax_compilation_cache_dir,
+                  "openblas": os.environ["OPENBLAS_NUM_THREADS"]}))
+"""
+
+
+def test_settings_that_need_a_fresh_process_are_named(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(EVPROC_JAX_CACHE=str(tmp_path / "cache"), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    out = json.loads(subprocess.run([sys.executable, "-c", _LATE], env=env, check=True, capture_output=True,
+                                    text=True).stdout)
+    assert len([n for n in out["notes"] if n.startswith("OPENBLAS_NUM_THREADS=1 ")]) == 1
+    assert len([n for n in out["notes"] if n.startswith("XLA_FLAGS=")]) == 1
+    assert all("fresh worker" in n for n in out["notes"]) and len(out["notes"]) == 2
+    assert out["cache"] == str(tmp_path / "cache")  # the cache still applies at run time
