@@ -189,7 +189,10 @@ def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str
     counts = jax.vmap(lambda c: count_windows(c, st.count))(chunks)
     ids = counts.pixel_ids
     slot = jax.vmap(lambda c, i: event_slots(c, i, w, h))(chunks, ids)
-    pix_f, _ = jax.vmap(lambda c, sl: pixel_frequency(c, sl, st.interval, max_pixels=P))(chunks, slot)
+    # One call per row, not vmap: pixel_frequency picks its sort size with lax.switch, which vmap
+    # would turn into running every branch (the LED-dense window then cost 5 ms more, not 1.7 less).
+    pix_f = jnp.stack([pixel_frequency(jax.tree.map(lambda a: a[i], chunks), slot[i], st.interval, max_pixels=P)[0]
+                       for i in range(slot.shape[0])])
     near = jnp.abs(pix_f[..., None] - led_f) <= st.band_tolerance * led_f
     keep = counts.valid & jnp.any(near, axis=-1)
     # Labelling and statistics take the window axis natively (one graph, flat scatters).
