@@ -2,7 +2,8 @@
 # One call on a GPU machine: bench/kernels.py with JAX on CUDA (the numpy/scipy reference still runs
 # on the host CPU in the same run), then the LED-constellation pipeline end to end on a scale flight
 # (bench/scale.py: simulate and ingest on the CPU, `evproc run` on CUDA in-process and with one dask
-# worker), each printing the same table as on CPU.
+# worker), then bench/pipeline.py on the noise-dense and LED-dense cases, each printing the same
+# table as on CPU.
 #
 #   bash bench/gpu.sh [extra bench/kernels.py flags]
 #   EVPROC_GPU_FLIGHT_S=2 EVPROC_GPU_BATCH=8 bash bench/gpu.sh      # flight length, s; windows per call
@@ -61,3 +62,8 @@ JAX_PLATFORMS=cuda timeout 240 "$PY" bench/kernels.py --duration-ms 1000 --windo
 # The pipeline: a thesis-rate (~19 M ev/s) flight; the table goes to stdout and bench/RESULTS.md.
 timeout 330 "$PY" bench/scale.py --durations "${EVPROC_GPU_FLIGHT_S:-1}" --rate-scale 35 --workers 0,1 \
   --platform cuda --batch-windows "${EVPROC_GPU_BATCH:-8}" --work "${EVPROC_GPU_WORK:-/tmp/evproc-gpu-scale}"
+
+# Per-window stages, noise-dense and LED-dense cases (bench/pipeline.py), timed by the wall clock
+# since the work runs on the device; the real-time line is the same 20 ms window step.
+JAX_PLATFORMS=cuda timeout 300 "$PY" bench/pipeline.py --cases noise,led --windows 40 --clock wall --no-pin \
+  --work "${EVPROC_GPU_WORK:-/tmp/evproc-gpu-scale}/pipeline" || echo "bench/pipeline.py on CUDA failed or timed out (exit $?)" >&2

@@ -61,11 +61,15 @@ def simulate_case(name: str, work: Path, duration_s: float, led_range_m: float) 
     return folder
 
 
+CLOCK = time.process_time
+"""CPU time of this process (default; on a GPU, --clock wall times the device work too)."""
+
+
 def cpu(fn):
-    """(result, CPU seconds of this process) of ``fn()``, device work included."""
-    c0 = time.process_time()
+    """(result, seconds of ``CLOCK``) of ``fn()``, device work included."""
+    c0 = CLOCK()
     out = jax.block_until_ready(fn())
-    return out, time.process_time() - c0
+    return out, CLOCK() - c0
 
 
 def stage_times(ev, t0, s: ConstellationSettings, model) -> dict[str, float]:
@@ -147,7 +151,7 @@ def report(res: dict) -> None:
     print(f"\n### {res['name']}: {res['folder'].name}, {len(res['whole'])} windows, "
           f"{ev / 1e3:.0f} k events per 20 ms window ({ev / step_ms / 1e3:.2f} M ev/s), "
           f"{np.mean(res['n_kept']) / 1e3:.0f} k after the pre-filter")
-    print("| stage | CPU ms per window (mean) | median | max |")
+    print(f"| stage | {'CPU' if CLOCK is time.process_time else 'wall'} ms per window (mean) | median | max |")
     print("|---|---|---|---|")
     for k, v in res["rows"].items():
         v = 1e3 * np.asarray(v)
@@ -168,7 +172,10 @@ def main() -> None:
     ap.add_argument("--led-range-m", type=float, default=8.0, help="distance of the octocopter, m")
     ap.add_argument("--work", type=Path, default=Path("/tmp/evproc-bench-pipeline"), help="simulated flights")
     ap.add_argument("--no-pin", action="store_true", help="do not pin this process to one CPU")
+    ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu", help="process CPU time or wall time")
     args = ap.parse_args()
+    global CLOCK
+    CLOCK = time.perf_counter if args.clock == "wall" else time.process_time
     if not args.no_pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, [sorted(os.sched_getaffinity(0))[0]])
     args.work.mkdir(parents=True, exist_ok=True)

@@ -320,7 +320,7 @@ def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: Const
         if found.size >= 3:
             rows = np.searchsorted(model.led_ids, found)
             pose = solve_constellation(model.camera, centroids, model.led_positions_m[rows],
-                                       model.led_normals[rows], settings.pose)
+                                       model.led_normals[rows], settings.pose, pad_to=len(model.led_ids))
             if pose is not None:
                 row.update(pose.as_row())
                 row["leds_used"] = ",".join(str(i) for i in found.tolist())

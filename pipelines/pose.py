@@ -62,23 +62,25 @@ def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(np.asarray(_from_matrix(np.asarray(R, np.float64))).tolist())
 
 
-def _scores(camera: Camera, R, t, pixels, points, normals, min_facing_cos):
-    """(rms (H,) px, plausible (H,) bool, facing (H,) mean cosine) of pose hypotheses (inside jit).
+def _scores(camera: Camera, R, t, pixels, points, normals, used, min_facing_cos):
+    """(rms (H,) px, plausible (H,) bool, facing (H,) mean cosine) of pose hypotheses over the
+    ``used`` (N,) LEDs (inside jit).
 
     Plausible: every LED in front of the camera, projecting inside the model's domain, and its
     emission axis turned towards the camera by a cosine >= min_facing_cos.
     """
+    n = jnp.sum(used)
     p_cam = jnp.einsum("hij,nj->hni", R, points) + t[:, None, :]
     uv, ok = project(camera, p_cam)
     n_cam = jnp.einsum("hij,nj->hni", R, normals)
     cos = jnp.einsum("hni,hni->hn", n_cam, -p_cam) / jnp.maximum(jnp.linalg.norm(p_cam, axis=-1), 1e-12)
-    plausible = jnp.all(ok & (p_cam[..., 2] > 0) & (cos >= min_facing_cos), axis=1)
-    rms = jnp.sqrt(jnp.mean(jnp.sum((uv - pixels[None]) ** 2, axis=-1), axis=1))
-    return jnp.where(jnp.isfinite(rms), rms, jnp.inf), plausible, cos.mean(axis=1)
+    plausible = jnp.all((ok & (p_cam[..., 2] > 0) & (cos >= min_facing_cos)) | ~used, axis=1)
+    rms = jnp.sqrt(jnp.sum(jnp.where(used, jnp.sum((uv - pixels[None]) ** 2, axis=-1), 0.0), axis=1) / n)
+    return jnp.where(jnp.isfinite(rms), rms, jnp.inf), plausible, jnp.sum(jnp.where(used, cos, 0.0), axis=1) / n
 
 
-def _refine(R, t, bearings, points, iterations: int):
-    mask = jnp.ones(points.shape[0], points.dtype)
+def _refine(R, t, bearings, points, iterations: int, mask=None):
+    mask = jnp.ones(points.shape[0], points.dtype) if mask is None else mask
     unit = bearings / jnp.linalg.norm(bearings, axis=-1, keepdims=True)
     return refine_one(R, t, points, unit, mask, PnpSettings(n_iterations=iterations, loss="l2"))[:2]
 
@@ -98,52 +100,57 @@ _refine_jit = jax.jit(_refine, static_argnames=("iterations",))
 
 
 @partial(jax.jit, static_argnames=("iterations",))
-def _solve(camera: Camera, pixels, points, normals, min_facing_cos, max_residual_px, ambiguity_ratio, *,
+def _solve(camera: Camera, pixels, points, normals, used, min_facing_cos, max_residual_px, ambiguity_ratio, *,
            iterations: int):
-    """The whole of :func:`solve_constellation` for n = len(points) LEDs as one program (one dispatch
-    per window instead of ~8 small ones: 5-7 -> ~1 CPU-ms per window, bench/pipeline.py).
+    """The whole of :func:`solve_constellation` as one program over N padded LEDs, ``used`` (N,)
+    the real ones: one dispatch per window instead of ~8 small ones (5-7 -> ~1 CPU-ms per window),
+    and one program per marker size instead of one per number of LEDs found (each costs ~1.5 s of
+    tracing and lowering in every process, bench/pipeline.py).
 
     Returns (found () bool, R (3, 3), t (3,), rms_px (), ambiguous () bool, q_xyzw (4,)).
     """
-    n = points.shape[0]
+    N = points.shape[0]
+    n = jnp.sum(used)
     bearings, ok_px = unproject(camera, pixels)
-    triples = np.array(list(combinations(range(n), 3)))
+    triples = np.array(list(combinations(range(N), 3)))
     R, t, ok = p3p(bearings[triples], points[triples])
+    ok &= jnp.all(used[triples], axis=1)[:, None]  # a triple with a padding LED is no hypothesis
     R, t, ok = R.reshape(-1, 3, 3), t.reshape(-1, 3), ok.reshape(-1)
-    rms, plausible, facing = _scores(camera, R, t, pixels, points, normals, min_facing_cos)
+    rms, plausible, facing = _scores(camera, R, t, pixels, points, normals, used, min_facing_cos)
     plausible &= ok  # invalid P3P roots are no hypotheses at all
     # With 3 LEDs every P3P root reprojects exactly: rank by how squarely the LEDs face the camera.
     # With 4+, the extra LEDs decide: rank by residual.
-    key = jnp.where(plausible, -facing if n == 3 else rms, jnp.inf)
+    key = jnp.where(plausible, jnp.where(n == 3, -facing, rms), jnp.inf)
     best = jnp.argmin(key)
     Rb, tb = R[best], t[best]
-    if n >= 4:
-        Rb, tb = _refine(Rb, tb, bearings, points, iterations)
-        rms_b = _scores(camera, Rb[None], tb[None], pixels, points, normals, -1.0)[0][0]
-    else:
-        rms_b = rms[best]
+    Rr, tr = _refine(Rb, tb, bearings, points, iterations, used.astype(points.dtype))
+    rms_r = _scores(camera, Rr[None], tr[None], pixels, points, normals, used, -1.0)[0][0]
+    Rb, tb, rms_b = jnp.where(n >= 4, Rr, Rb), jnp.where(n >= 4, tr, tb), jnp.where(n >= 4, rms_r, rms[best])
     distinct = plausible & (jnp.linalg.norm(t - tb, axis=1) > 0.05 * jnp.maximum(jnp.linalg.norm(tb), 1e-9))
-    if n == 3:
-        ambiguous = jnp.any(distinct)
-    else:
-        ambiguous = jnp.any(distinct & (rms <= ambiguity_ratio * rms_b + 0.5))
-    found = jnp.all(ok_px) & jnp.any(plausible) & (rms_b <= max_residual_px)
+    ambiguous = jnp.where(n == 3, jnp.any(distinct), jnp.any(distinct & (rms <= ambiguity_ratio * rms_b + 0.5)))
+    found = jnp.all(ok_px | ~used) & jnp.any(plausible) & (rms_b <= max_residual_px)
     return found, Rb, tb, rms_b, ambiguous, so3.from_matrix(Rb)
 
 
 def solve_constellation(camera: Camera, pixels: np.ndarray, points_body: np.ndarray, normals_body: np.ndarray,
-                        settings: PoseSettings) -> Pose | None:
+                        settings: PoseSettings, *, pad_to: int | None = None) -> Pose | None:
     """Best pose from (n, 2) identified centroids (px) and their (n, 3) LED positions/normals, n >= 3.
 
     Hypotheses are the P3P solutions of every LED triple, scored as the module docstring says; the
     best (by facing with 3 LEDs, by residual with 4+) is refined with 4+ LEDs. None when a centroid
     does not unproject, no hypothesis passes the visibility test, or the residual exceeds
-    max_residual_px.
+    max_residual_px. ``pad_to`` (>= n, e.g. the marker's LED count) pads the LEDs so that every n
+    runs the same compiled program.
     """
+    n = len(points_body)
+    size = max(n, pad_to or n)
     f64 = partial(np.asarray, dtype=np.float64)
+    # Padding repeats the first LED (finite values), masked out of every sum and test.
+    fill = np.r_[np.arange(n), np.zeros(size - n, int)]
     found, R, t, rms, ambiguous, q = jax.device_get(_solve(
-        camera, f64(pixels), f64(points_body), f64(normals_body), settings.min_facing_cos,
-        settings.max_residual_px, settings.ambiguity_ratio, iterations=settings.pnp_iterations))
+        camera, f64(pixels)[fill], f64(points_body)[fill], f64(normals_body)[fill], np.arange(size) < n,
+        settings.min_facing_cos, settings.max_residual_px, settings.ambiguity_ratio,
+        iterations=settings.pnp_iterations))
     if not found:
         return None
-    return Pose(R, t, float(rms), len(points_body), bool(ambiguous), tuple(float(v) for v in q))
+    return Pose(R, t, float(rms), n, bool(ambiguous), tuple(float(v) for v in q))

@@ -34,7 +34,8 @@ def test_fused_solver_matches_the_old_one(rng, n):
     found = 0
     for _ in range(15):
         uv, pts, nrm = _case(rng, n)
-        new, old = solve_constellation(CAMERA, uv, pts, nrm, settings), solve_oracle(CAMERA, uv, pts, nrm, settings)
+        new = solve_constellation(CAMERA, uv, pts, nrm, settings, pad_to=8)
+        old = solve_oracle(CAMERA, uv, pts, nrm, settings)
         assert (new is None) == (old is None)
         if old is None:
             continue
