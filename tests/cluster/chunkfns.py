@@ -47,3 +47,14 @@ def damaged_input(chunk: Chunk, *, call_dir: str) -> dict[str, np.ndarray]:
 
     (Path(call_dir) / f"call-{chunk.index}-{time.monotonic_ns()}").write_text(str(os.getpid()))
     raise StoreError(f"/data/rec.zarr/events/t/c/{chunk.index}: crc32c checksum mismatch in a chunk of events/t")
+
+
+def jax_environment(chunk: Chunk) -> dict[str, np.ndarray]:
+    """One small jitted computation, then what the worker's JAX and environment look like."""
+    import jax
+    import jax.numpy as jnp
+
+    value = float(jax.jit(lambda x: jnp.sum(x * x))(jnp.arange(chunk.index + 3.0)))
+    env = {k: os.environ.get(k, "") for k in ("MALLOC_MMAP_THRESHOLD_", "OMP_NUM_THREADS", "XLA_FLAGS")}
+    return {"value": np.array([value]), "cache_dir": np.array([str(jax.config.jax_compilation_cache_dir)]),
+            **{k: np.array([v]) for k, v in env.items()}}
