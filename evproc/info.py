@@ -51,6 +51,8 @@ class InfoResult:
     """Source header key/value pairs."""
     source: str | None = None
     """Stores: the source file name(s) and format."""
+    geometry_source: str | None = None
+    """Where the geometry came from: a header line, inferred from a header field, or the flag."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -58,6 +60,8 @@ class InfoResult:
     def lines(self) -> list[str]:
         """Human-readable summary, one fact per line."""
         geo = f"{self.width}x{self.height} px" if self.width is not None else "not stated"
+        if self.width is not None and self.geometry_source:
+            geo += f" ({self.geometry_source})"
         out = [f"path:       {self.path}", f"kind:       {self.kind}"]
         if self.source:
             out.append(f"source:     {self.source}")
@@ -93,7 +97,8 @@ def _store_info(path: Path) -> InfoResult:
     return InfoResult(str(path), "store", s.n_events, s.t_first_us, s.t_last_us, duration_s, mean, peak,
                       s.width, s.height, int(s.attrs.get("n_triggers", 0)), int(s.attrs.get("skipped", 0)),
                       dict(s.attrs.get("source_header", {})),
-                      f"{s.attrs.get('source_name')} ({s.attrs.get('source_format')})")
+                      f"{s.attrs.get('source_name')} ({s.attrs.get('source_format')})",
+                      s.attrs.get("geometry_source"))
 
 
 def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
@@ -124,4 +129,5 @@ def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
         skipped = reader.stats.skipped
         duration_s, mean, peak_rate = _rates(n, t_first, t_last, peak)
         return InfoResult(str(path), reader.format_name, n, t_first, t_last, duration_s, mean, peak_rate,
-                          reader.width, reader.height, n_trig, skipped, dict(reader.header))
+                          reader.width, reader.height, n_trig, skipped, dict(reader.header),
+                          geometry_source=reader.geometry_source)

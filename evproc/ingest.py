@@ -27,6 +27,8 @@ MAX_NOTES = 20
 """Skip notes kept in the store attributes."""
 PEEK_BYTES = 64 * 1024
 """Bytes read to find a source's first event time, B."""
+FLAG_SOURCE = "flag --geometry"
+"""The store's ``geometry_source`` when the user gave the geometry."""
 
 
 @dataclass(frozen=True)
@@ -47,21 +49,26 @@ class IngestResult:
     """Events written per second of wall time, events/s."""
 
 
-def _geometry(readers: Sequence[EventReader], geometry: tuple[int, int] | None) -> tuple[int, int]:
-    stated = {(r.path, (r.width, r.height)) for r in readers if r.width is not None and r.height is not None}
-    sizes = {wh for _, wh in stated}
+def _geometry(readers: Sequence[EventReader], geometry: tuple[int, int] | None) -> tuple[int, int, str]:
+    """``(width, height, where it came from)``; the flag wins over a size inferred from a header."""
+    known = [r for r in readers if r.width is not None and r.height is not None]
+    stated = {(r.path, (r.width, r.height)) for r in known if not (r.geometry_source or "").startswith("inferred")}
+    sizes = {(r.width, r.height) for r in known}
     if geometry is not None:
         for path, wh in stated:
             if wh != tuple(geometry):
                 raise DecodeError(f"{path}: file states {wh[0]}x{wh[1]} px, but {geometry[0]}x{geometry[1]} was given")
-        return int(geometry[0]), int(geometry[1])
+        for r in readers:
+            r.use_geometry(*geometry, source=FLAG_SOURCE)
+        return int(geometry[0]), int(geometry[1]), FLAG_SOURCE
     if len(sizes) > 1:
         raise DecodeError("sources disagree on sensor geometry: "
-                          + ", ".join(f"{p.name} {w}x{h}" for p, (w, h) in sorted(stated)))
+                          + ", ".join(f"{r.path.name} {r.width}x{r.height} ({r.geometry_source})" for r in known))
     if not sizes:
-        raise DecodeError(f"{readers[0].path}: the file does not state the sensor geometry; pass geometry=(W, H) "
-                          "(--geometry WxH)")
-    return sizes.pop()
+        raise DecodeError(f"{readers[0].path}: the file does not state the sensor geometry and its header names no "
+                          "known camera; pass geometry=(W, H) (--geometry WxH)")
+    sources = sorted({r.geometry_source for r in known})
+    return *sizes.pop(), "; ".join(sources)
 
 
 def _valid(reader: EventReader, events: Events, width: int, height: int, index0: int) -> Events:
@@ -134,7 +141,7 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
         _remove_stale_partials(out)
     try:
         readers.extend(open_reader(Path(s), settings) for s in sources)
-        width, height = _geometry(readers, geometry)
+        width, height, geometry_source = _geometry(readers, geometry)
         # Sources go in order of their first event, found by a small separate read of each (a
         # second open per source: keeping each source's first decoded chunk instead would hold one
         # read buffer per source, unbounded memory for many files). One source is not peeked.
@@ -152,7 +159,8 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
             per_source = [_write_source(writer, reader, width, height, bar) for reader in streams]
             skipped = sum(src["skipped"] for src in per_source)
             notes = [n for r in streams for n in r.stats.notes][:MAX_NOTES]
-            writer.finalize({"skipped": skipped, "skip_notes": notes, "sources": per_source})
+            writer.finalize({"skipped": skipped, "skip_notes": notes, "sources": per_source,
+                             "geometry_source": geometry_source})
         _replace(tmp, out, overwrite)
     finally:
         for r in readers:

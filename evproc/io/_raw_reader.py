@@ -20,6 +20,7 @@ from evproc.io import _evt3_kernel
 from evproc.events import P_DTYPE, T_DTYPE, XY_DTYPE, Events, Triggers
 from evproc.io.base import EventReader, ReaderSettings
 from evproc.io.raw_header import parse_header, read_header
+from evproc.io.sensor_geometry import infer_geometry
 
 _MAX_NOTES = 5
 
@@ -74,6 +75,11 @@ class RawWordReader(EventReader):
                 f"{self.path}: header says the payload is {self._raw.encoding!r}, not {self.label} ({self.encoding!r})"
             )
         self._width, self._height = self._raw.width, self._raw.height
+        self._geometry_source = self._raw.geometry_source
+        if self._width is None and self._height is None:
+            inferred = infer_geometry(self._raw.entries)
+            if inferred is not None:
+                self._width, self._height, self._geometry_source = inferred
         self._fh = None
 
     @classmethod
@@ -107,6 +113,10 @@ class RawWordReader(EventReader):
         if self.encoding == "evt3":
             return _evt3_kernel.split_point(words, start, state)
         return -1, state
+
+    def _geometry_text(self, width: int, height: int) -> str:
+        """'the WxH geometry (where it came from)', for messages about coordinates outside it."""
+        return f"the {width}x{height} geometry ({self.geometry_source or 'the most the format can address'})"
 
     def _event_capacity(self, chunk_bytes: int) -> int:
         return min(max(chunk_bytes // 4, 16), BATCH_EVENTS) + self.max_events_per_word

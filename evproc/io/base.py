@@ -73,6 +73,7 @@ class EventReader(abc.ABC):
         self.stats = ReaderStats()
         self._width: int | None = None
         self._height: int | None = None
+        self._geometry_source: str | None = None
 
     @classmethod
     @abc.abstractmethod
@@ -88,6 +89,18 @@ class EventReader(abc.ABC):
     def height(self) -> int | None:
         """Sensor height, px, if the file states it (a reader that reads it sets ``_height``)."""
         return self._height
+
+    @property
+    def geometry_source(self) -> str | None:
+        """Where ``width``/``height`` came from ('header format line', 'inferred from system_ID 48
+        (SYSTEM_EVK3_GEN41)', 'flag --geometry', ...); None if the reader does not know them."""
+        if self._geometry_source is None and self._width is not None:
+            return "file"
+        return self._geometry_source
+
+    def use_geometry(self, width: int, height: int, source: str) -> None:
+        """Decode with this sensor size (the user's ``--geometry``, which wins over an inferred one)."""
+        self._width, self._height, self._geometry_source = int(width), int(height), source
 
     @property
     def header(self) -> dict[str, str]:

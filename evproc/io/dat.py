@@ -123,4 +123,4 @@ class DatReader(RawWordReader):
         if err == _ERR_POLARITY:
             return f"record polarity {(data >> 28) & 0xF} is not 0 or 1"
         x, y = data & 0x3FFF, (data >> 14) & 0x3FFF
-        return f"event x={x}, y={y} outside the {width}x{height} geometry the header states"
+        return f"event x={x}, y={y} outside {self._geometry_text(width, height)}"

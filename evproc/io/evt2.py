@@ -128,4 +128,4 @@ class Evt2Reader(RawWordReader):
         if err == _ERR_TIME_BACKWARDS:
             return f"time goes backwards (word 0x{word:08X} after t={int(state[_S_LAST_T])} us)"
         x, y = (word >> 11) & 0x7FF, word & 0x7FF
-        return f"event x={x}, y={y} outside the {width}x{height} geometry the header states"
+        return f"event x={x}, y={y} outside {self._geometry_text(width, height)}"

@@ -51,8 +51,8 @@ class Evt3Reader(RawWordReader):
             now = (int(state[kernel.S_HIGH]) << 12) | int(state[kernel.S_LOW])
             return f"time goes backwards ({name} 0x{word & 0xFFF:03X} while the 24-bit time is 0x{now:06X})"
         if err == kernel.ERR_Y_OUTSIDE:
-            return f"event row y={int(state[kernel.S_Y])} outside the {width}x{height} geometry the header states"
+            return f"event row y={int(state[kernel.S_Y])} outside {self._geometry_text(width, height)}"
         if kind == 0x2:
-            return f"event column x={word & 0x7FF} outside the {width}x{height} geometry the header states"
+            return f"event column x={word & 0x7FF} outside {self._geometry_text(width, height)}"
         base = int(state[kernel.S_BASE_X])
-        return f"vector word at base x={base} reaches past the {width}x{height} geometry the header states"
+        return f"vector word at base x={base} reaches past {self._geometry_text(width, height)}"

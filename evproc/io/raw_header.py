@@ -38,6 +38,8 @@ class RawHeader:
     """Sensor height the header states, px."""
     encoding: str | None
     """'evt3', 'evt2', 'evt21', ... from ``format``/``evt`` keys; None if the header does not say."""
+    geometry_source: str | None = None
+    """Which line stated the geometry ('header format line', ...); None if none did."""
 
 
 def _is_text(line: bytes) -> bool:
@@ -48,8 +50,9 @@ MAX_SENSOR_PX = 1 << 16
 """Largest sensor width or height a header may state, px (event coordinates are uint16)."""
 
 
-def _geometry(entries: dict[str, str]) -> tuple[int | None, int | None]:
+def _geometry(entries: dict[str, str]) -> tuple[int | None, int | None, str | None]:
     width = height = None
+    source = None
     fmt = entries.get("format", "")
     for option in fmt.split(";")[1:]:
         key, _, value = option.partition("=")
@@ -57,17 +60,21 @@ def _geometry(entries: dict[str, str]) -> tuple[int | None, int | None]:
             width = int(value)
         elif key.strip() == "height" and value.strip().isdigit():
             height = int(value)
+    if width is not None or height is not None:
+        source = "header format line"
     match = _GEOMETRY_RE.match(entries.get("geometry", ""))
     if match and width is None and height is None:
         width, height = int(match.group(1)), int(match.group(2))
+        source = "header geometry line"
     for key, current in (("Width", width), ("Height", height)):
         value = entries.get(key, entries.get(key.lower(), "")).strip()
         if current is None and value.isdigit():
+            source = source or "header Width/Height lines"
             if key == "Width":
                 width = int(value)
             else:
                 height = int(value)
-    return width, height
+    return width, height, source
 
 
 def _encoding(entries: dict[str, str]) -> str | None:
@@ -95,12 +102,12 @@ def parse_header(head: bytes) -> RawHeader:
         key, _, value = line.partition(" ")
         if key:
             entries[key] = value.strip()
-    width, height = _geometry(entries)
+    width, height, source = _geometry(entries)
     for name, value in (("width", width), ("height", height)):
         # Coordinates are uint16 everywhere (EVT 2/3 carry 11-14 bits): anything larger is a lie.
         if value is not None and not 0 < value <= MAX_SENSOR_PX:
             raise DecodeError(f"header states sensor {name} {value}, outside 1..{MAX_SENSOR_PX} px")
-    return RawHeader(entries, pos, width, height, _encoding(entries))
+    return RawHeader(entries, pos, width, height, _encoding(entries), source)
 
 
 def read_header(path: Path) -> RawHeader:
