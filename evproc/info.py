@@ -53,6 +53,10 @@ class InfoResult:
     """Stores: the source file name(s) and format."""
     geometry_source: str | None = None
     """Where the geometry came from: a header line, inferred from a header field, or the flag."""
+    reordered_events: int = 0
+    """Events (and triggers) that lay behind a later one in the file and were sorted into place."""
+    max_back_step_us: int = 0
+    """The largest such step back, us."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -70,7 +74,9 @@ class InfoResult:
                 f"duration:   {self.duration_s:.6f} s",
                 f"mean rate:  {self.mean_rate_ev_s / 1e6:.3f} M events/s",
                 f"peak rate:  {self.peak_rate_ev_s / 1e6:.3f} M events/s (1 ms bins)",
-                f"geometry:   {geo}", f"triggers:   {self.n_triggers:,}", f"skipped:    {self.skipped:,}"]
+                f"geometry:   {geo}", f"triggers:   {self.n_triggers:,}", f"skipped:    {self.skipped:,}",
+                f"reordered:  {self.reordered_events:,} events sorted into place (at most "
+                f"{self.max_back_step_us} us back)"]
         out += [f"header:     {k} = {v}" for k, v in self.header.items()]
         return out
 
@@ -98,7 +104,8 @@ def _store_info(path: Path) -> InfoResult:
                       s.width, s.height, int(s.attrs.get("n_triggers", 0)), int(s.attrs.get("skipped", 0)),
                       dict(s.attrs.get("source_header", {})),
                       f"{s.attrs.get('source_name')} ({s.attrs.get('source_format')})",
-                      s.attrs.get("geometry_source"))
+                      s.attrs.get("geometry_source"), int(s.attrs.get("reordered_events", 0)),
+                      int(s.attrs.get("max_back_step_us", 0)))
 
 
 def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
@@ -130,4 +137,6 @@ def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
         duration_s, mean, peak_rate = _rates(n, t_first, t_last, peak)
         return InfoResult(str(path), reader.format_name, n, t_first, t_last, duration_s, mean, peak_rate,
                           reader.width, reader.height, n_trig, skipped, dict(reader.header),
-                          geometry_source=reader.geometry_source)
+                          geometry_source=reader.geometry_source,
+                          reordered_events=reader.stats.reordered_events,
+                          max_back_step_us=reader.stats.max_back_step_us)

@@ -160,7 +160,9 @@ def ingest(sources: list[Path], out: Path, *, overwrite: bool = False, on_corrup
             skipped = sum(src["skipped"] for src in per_source)
             notes = [n for r in streams for n in r.stats.notes][:MAX_NOTES]
             writer.finalize({"skipped": skipped, "skip_notes": notes, "sources": per_source,
-                             "geometry_source": geometry_source})
+                             "geometry_source": geometry_source,
+                             "reordered_events": sum(src["reordered_events"] for src in per_source),
+                             "max_back_step_us": max(src["max_back_step_us"] for src in per_source)})
         _replace(tmp, out, overwrite)
     finally:
         for r in readers:
@@ -191,10 +193,10 @@ class _Sink:
         # In place means the reader decodes with the store's own geometry (see _write_source).
         self.verified = reader.verifies_events
 
-    def commit(self, n: int) -> None:
+    def commit(self, n: int, keep: int = 0) -> None:
         if self.writer.n_events == self.n0 and self.t_before is not None:
             _check_overlap(self.reader, int(self.writer.reserve()[0][0]), self.t_before)
-        self.writer.commit(n, verified=self.verified)
+        self.writer.commit(n, verified=self.verified, keep=keep)
         self.bar.update(n)
 
 
@@ -219,4 +221,5 @@ def _write_source(writer: StoreWriter, reader: EventReader, width: int, height: 
         writer.append_triggers(triggers)
         bar.update(len(events))
     return {"name": reader.path.name, "format": reader.format_name, "header": reader.header,
-            "n_events": writer.n_events - n0, "skipped": reader.stats.skipped}
+            "n_events": writer.n_events - n0, "skipped": reader.stats.skipped,
+            "reordered_events": reader.stats.reordered_events, "max_back_step_us": reader.stats.max_back_step_us}

@@ -6,8 +6,14 @@ decide (documented in ``evproc.io.evt3``):
   TIME_HIGH. A TIME_HIGH that advances sets TIME_LOW to 0 (the new 4096 us period starts at its
   beginning: the sensor emits TIME_HIGH when bit 12 of its counter ticks, and Metavision does the
   same); a repeated, equal TIME_HIGH changes nothing.
-- A TIME_HIGH lower than the current one by >= 2048 (half the 12-bit range) is a 24-bit wrap;
-  a smaller drop, or a TIME_LOW below the current one, is time going backwards: corruption.
+- A TIME_HIGH lower than the current one by >= 2048 (half the 12-bit range) is a 24-bit wrap.
+  A smaller drop, or a TIME_LOW below the current one, is time going back, which the format
+  allows (real Gen4.1 cameras write TIME_LOW 0x32B then 0x320 before any event): only a drop of
+  more than ``S_MAX_JUMP_US`` (no camera does that) is corruption. Events emitted at a time below
+  the latest event's (``S_T_EMITTED``) are kept and counted (``C_REORDERED``, ``C_MAX_BACK_US``)
+  for the reader to sort into place; one more than ``S_WINDOW_US`` back cannot be placed
+  (ERR_BEYOND_WINDOW, or dropped with skip). Both are settled once per time word, not per event:
+  the events since the last time word all have its time.
 - Nothing has a time before the first TIME_HIGH (Metavision waits for one too): events and
   triggers before it are dropped and counted; so are events before the first EVT_ADDR_Y and
   vector words before the first VECT_BASE_X.
@@ -21,22 +27,65 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# Slots of the carried state vector (int64).
+# Slots of the carried state vector (int64). The last three are shared by every RAW kernel: the
+# latest emitted event or trigger time (-1: none yet) and the reader's two time limits, us.
 S_WRAPS, S_HIGH, S_LOW, S_Y, S_BASE_X, S_POL, S_HAVE_TIME, S_HAVE_Y, S_HAVE_BASE = range(9)
-STATE_SIZE = 9
+S_T_EMITTED, S_WINDOW_US, S_MAX_JUMP_US = -3, -2, -1
+STATE_SIZE = 12
 
-# Counter slots: words skipped as corrupt, events dropped, first skipped word index in this call.
-C_SKIPPED_WORDS, C_DROPPED_EVENTS, C_FIRST_SKIP = range(3)
+# Counter slots: words skipped as corrupt, events dropped, first skipped word index in this call;
+# events (and triggers) emitted behind the latest time and the largest such step back, us (every
+# RAW kernel fills them).
+C_SKIPPED_WORDS, C_DROPPED_EVENTS, C_FIRST_SKIP, C_REORDERED, C_MAX_BACK_US = range(5)
+N_COUNTERS = 5
 
-ERR_NONE, ERR_UNKNOWN_TYPE, ERR_TIME_BACKWARDS, ERR_X_OUTSIDE, ERR_Y_OUTSIDE = range(5)
+ERR_NONE, ERR_UNKNOWN_TYPE, ERR_TIME_BACKWARDS, ERR_X_OUTSIDE, ERR_Y_OUTSIDE, ERR_BEYOND_WINDOW = range(6)
 
 VECTOR_MAX_EVENTS = 12
 """Most events one word can produce (VECT_12)."""
 
 
-def new_state() -> np.ndarray:
-    """The decoder state at the start of a stream: no time, no row, no vector base yet."""
-    return np.zeros(STATE_SIZE, dtype=np.int64)
+def new_state(size: int = STATE_SIZE, *, window_us: int, max_jump_us: int) -> np.ndarray:
+    """The state of any RAW kernel at the start of a stream (nothing decoded yet), ``size`` slots."""
+    state = np.zeros(size, dtype=np.int64)
+    state[S_T_EMITTED] = -1
+    state[S_WINDOW_US] = window_us
+    state[S_MAX_JUMP_US] = max_jump_us
+    return state
+
+
+def new_counters() -> np.ndarray:
+    """Per-call counters as every RAW kernel expects them at entry."""
+    counters = np.zeros(N_COUNTERS, dtype=np.int64)
+    counters[C_FIRST_SKIP] = -1
+    return counters
+
+
+@njit(cache=True, nogil=True, inline="always")
+def note_back(counters, n_back, back_us):
+    """Count ``n_back`` events emitted ``back_us`` behind the latest time."""
+    counters[C_REORDERED] += n_back
+    if back_us > counters[C_MAX_BACK_US]:
+        counters[C_MAX_BACK_US] = back_us
+
+
+@njit(cache=True, nogil=True)
+def _time_step(t_old, t_new, behind, t_emitted, nm_mark, nm, ev_t, n, tr_t, m, window, counters):
+    """Where time steps back, or moves while behind the latest emitted time: settle what was
+    emitted at ``t_old`` and decide where ``t_new`` stands. Returns ``(t_emitted, nm_mark,
+    behind, time_ok)``. Not behind, the latest is simply the last event or trigger written (they
+    are in order), so the forward path keeps no count at all; behind, the events and triggers
+    since the last time word (``nm - nm_mark``) are counted as sorted into place."""
+    if behind:
+        if nm != nm_mark:
+            note_back(counters, nm - nm_mark, t_emitted - t_old)
+    else:
+        if n > 0 and ev_t[n - 1] > t_emitted:
+            t_emitted = ev_t[n - 1]
+        if m > 0 and tr_t[m - 1] > t_emitted:
+            t_emitted = tr_t[m - 1]
+    behind = t_new < t_emitted
+    return t_emitted, nm, behind, (not behind) or t_new >= t_emitted - window
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -81,12 +130,18 @@ def _put_vector(ev_t, ev_x, ev_y, ev_p, n, t, y, pol, base, mask):
 
 
 @njit(cache=True, nogil=True)
-def _vector_checked(mask, span, base, y, pol, t, ready, width, height, skip, ev_t, ev_x, ev_y, ev_p, n, counters):
-    """The vector path with checks: no time/row/base yet (drop), or pixels outside the geometry."""
+def _vector_checked(mask, span, base, y, pol, t, ready, time_ok, width, height, skip, ev_t, ev_x, ev_y, ev_p, n,
+                    counters):
+    """The vector path with checks: no time/row/base yet (drop), time too far behind the latest
+    (``time_ok`` false), or pixels outside the geometry."""
     for b in range(span):
         if not (mask >> b) & 1:
             continue
         if not ready:
+            counters[C_DROPPED_EVENTS] += 1
+        elif not time_ok:
+            if not skip:
+                return n, ERR_BEYOND_WINDOW
             counters[C_DROPPED_EVENTS] += 1
         elif base + b < width and y < height:
             ev_t[n] = t
@@ -111,6 +166,10 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
     """
     ev_cap = ev_t.shape[0] - VECTOR_MAX_EVENTS
     tr_cap = tr_t.shape[0]
+    # The policy's limits are read from ``state`` only where time steps back (rare): as locals
+    # they cost the vector loops registers.
+    t_emitted = state[S_T_EMITTED]  # up to date only while behind, or after _time_step
+    nm_mark = 0  # behind: n + m at the last time word (what came since lies behind)
     wraps = state[S_WRAPS]
     high = state[S_HIGH]
     low = state[S_LOW]
@@ -121,7 +180,11 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
     have_y = state[S_HAVE_Y] != 0
     have_base = state[S_HAVE_BASE] != 0
     t = (wraps << 24) | (high << 12) | low
-    row_ok = have_time and have_y and y < height
+    # An event at t more than the window behind the latest could not be sorted into place: such
+    # a time sends every event word to the checked paths (row_ok false), which refuse or drop it.
+    behind = t < t_emitted  # events now would lie behind the latest: counted where time moves on
+    time_ok = t >= t_emitted - state[S_WINDOW_US]
+    row_ok = have_time and have_y and y < height and time_ok
     n = 0
     m = 0
     err = ERR_NONE
@@ -134,7 +197,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
             if row_ok and have_base and base + 12 <= width:
                 n = _put_vector(ev_t, ev_x, ev_y, ev_p, n, t, y, pol, base, mask)
             elif mask != 0:
-                n, err = _vector_checked(mask, 12, base, y, pol, t, have_time and have_y and have_base,
+                n, err = _vector_checked(mask, 12, base, y, pol, t, have_time and have_y and have_base, time_ok,
                                          width, height, skip, ev_t, ev_x, ev_y, ev_p, n, counters)
                 if err != ERR_NONE:
                     break
@@ -144,7 +207,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
             if row_ok and have_base and base + 8 <= width:
                 n = _put_vector(ev_t, ev_x, ev_y, ev_p, n, t, y, pol, base, mask)
             elif mask != 0:
-                n, err = _vector_checked(mask, 8, base, y, pol, t, have_time and have_y and have_base,
+                n, err = _vector_checked(mask, 8, base, y, pol, t, have_time and have_y and have_base, time_ok,
                                          width, height, skip, ev_t, ev_x, ev_y, ev_p, n, counters)
                 if err != ERR_NONE:
                     break
@@ -156,12 +219,12 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
             elif not (have_time and have_y) or skip:
                 counters[C_DROPPED_EVENTS] += 1
             else:
-                err = ERR_Y_OUTSIDE if y >= height else ERR_X_OUTSIDE
+                err = ERR_BEYOND_WINDOW if not time_ok else ERR_Y_OUTSIDE if y >= height else ERR_X_OUTSIDE
                 break
         elif kind == 0x0:  # EVT_ADDR_Y (bit 11: system type, not needed)
             y = w & 0x7FF
             have_y = True
-            row_ok = have_time and y < height
+            row_ok = have_time and y < height and time_ok
             # Scattered events come as EVT_ADDR_Y, EVT_ADDR_X pairs: 96 % of the words of a
             # thesis-like recording (2.0 words per event). The run of row and column words that
             # follows is decoded here, in a loop of its own (as vectors after VECT_BASE_X): 13 %
@@ -200,23 +263,23 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
                 base += span
                 pos += 1
         elif kind == 0x6:  # EVT_TIME_LOW
-            new_low = w & 0xFFF
             if have_time:
-                if new_low >= low:
-                    low = new_low
-                    t = (wraps << 24) | (high << 12) | low
-                elif skip:
-                    note_skip(counters, pos)
-                else:
-                    err = ERR_TIME_BACKWARDS
-                    break
+                new_low = w & 0xFFF
+                t_new = (wraps << 24) | (high << 12) | new_low
+                if new_low < low or behind:
+                    t_emitted, nm_mark, behind, time_ok = _time_step(
+                        t, t_new, behind, t_emitted, nm_mark, n + m, ev_t, n, tr_t, m, state[S_WINDOW_US], counters)
+                    row_ok = have_y and y < height and time_ok
+                low = new_low
+                t = t_new
         elif kind == 0x8:  # EVT_TIME_HIGH
             new_high = w & 0xFFF
+            t_old = t
             if not have_time:
                 high = new_high
                 low = 0
                 have_time = True
-                row_ok = have_y and y < height
+                row_ok = have_y and y < height and time_ok
             elif new_high > high:
                 high = new_high
                 low = 0
@@ -225,16 +288,26 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
                     wraps += 1
                     high = new_high
                     low = 0
-                elif skip:
+                elif ((high - new_high) << 12) + low > state[S_MAX_JUMP_US]:
+                    if not skip:
+                        err = ERR_TIME_BACKWARDS
+                        break
                     note_skip(counters, pos)
                 else:
-                    err = ERR_TIME_BACKWARDS
-                    break
+                    high = new_high
+                    low = 0
             t = (wraps << 24) | (high << 12) | low
+            if t < t_old or behind:
+                t_emitted, nm_mark, behind, time_ok = _time_step(
+                    t_old, t, behind, t_emitted, nm_mark, n + m, ev_t, n, tr_t, m, state[S_WINDOW_US], counters)
+                row_ok = have_y and y < height and time_ok
         elif kind == 0xA:  # EXT_TRIGGER
             if m == tr_cap:
                 break  # the trigger output is full: stop before this word
-            if have_time:
+            if have_time and not time_ok and not skip:
+                err = ERR_BEYOND_WINDOW
+                break
+            if have_time and time_ok:
                 tr_t[m] = t
                 tr_id[m] = (w >> 8) & 0xF
                 tr_value[m] = w & 1
@@ -249,6 +322,10 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
             err = ERR_UNKNOWN_TYPE
             break
         pos += 1
+    t_emitted = _time_step(t, t, behind, t_emitted, nm_mark, n + m, ev_t, n, tr_t, m, 0, counters)[0]
+    if err == ERR_BEYOND_WINDOW:
+        counters[C_MAX_BACK_US] = t_emitted - t
+    state[S_T_EMITTED] = t_emitted
     state[S_WRAPS] = wraps
     state[S_HIGH] = high
     state[S_LOW] = low
@@ -295,6 +372,7 @@ def split_point(words, start, state):
         # of the first part meets (and reports or skips) before the prediction is checked.
     if q < 0 or q >= nw:
         return -1, guess
+    guess[S_T_EMITTED] = -1  # unknown at q: the join compares what the second part emits instead
     guess[S_WRAPS] = wraps
     guess[S_HIGH] = high
     guess[S_LOW] = 0

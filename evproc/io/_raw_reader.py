@@ -19,10 +19,15 @@ from evproc.errors import DecodeError
 from evproc.io import _evt3_kernel
 from evproc.events import P_DTYPE, T_DTYPE, XY_DTYPE, Events, Triggers
 from evproc.io.base import EventReader, ReaderSettings
+from evproc.io._evt3_kernel import (C_DROPPED_EVENTS, C_FIRST_SKIP, C_MAX_BACK_US, C_REORDERED, C_SKIPPED_WORDS,
+                                    S_T_EMITTED, S_WINDOW_US)
+from evproc.io._holdback import Holdback
 from evproc.io.raw_header import parse_header, read_header
 from evproc.io.sensor_geometry import infer_geometry
 
 _MAX_NOTES = 5
+_SHARED_SLOTS = [S_T_EMITTED, S_WINDOW_US]
+"""State slots a predicted state need not match: the latest time emitted and the look-back."""
 
 SPLIT_WORDS = 0
 """Words per part of a two-thread decode step whatever ``ReaderSettings.decode_threads`` says, or 0
@@ -103,7 +108,8 @@ class RawWordReader(EventReader):
     def _kernel(self, words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id, tr_value, counters):
         raise NotImplementedError
 
-    def _describe(self, err: int, word: int, state: np.ndarray, width: int, height: int) -> str:
+    def _describe(self, err: int, word: int, state: np.ndarray, counters: np.ndarray, width: int,
+                  height: int) -> str:
         """What error code ``err`` at ``word`` means, for the message."""
         raise NotImplementedError
 
@@ -134,8 +140,9 @@ class RawWordReader(EventReader):
         """Decode straight into ``sink``'s buffers; yield what still has to be appended.
 
         ``sink.reserve()`` gives ``(t, x, y, p)`` views of free space, each at least
-        ``max_events_per_word + 1`` long; the kernel fills them in place and ``sink.commit(n)``
-        takes the first ``n`` (``evproc.store.StoreWriter`` is such a sink). This spares the copy
+        ``max_events_per_word + 1`` long; the kernel fills them in place and ``sink.commit(n, keep=k)``
+        takes the first ``n``, keeping the ``k`` after them (the look-back, ``evproc.io._holdback``)
+        at the front of the next ``reserve()`` (``evproc.store.StoreWriter`` is such a sink). This spares the copy
         from fresh per-batch arrays into the store's chunk buffers (0.23 of ~1 CPU-s in the
         decoding thread per 100 M events). Triggers, and what a second decode thread produced,
         are yielded as ``(Events, Triggers)`` for the caller to append in order."""
@@ -150,7 +157,9 @@ class RawWordReader(EventReader):
         ev_cap = self._event_capacity(chunk_bytes)
         tr_cap = max(chunk_bytes // 64, 16)
         state = self._new_state()
-        counters = np.zeros(3, dtype=np.int64)
+        counters = _evt3_kernel.new_counters()
+        hold = Holdback(sink, ev_cap, self.settings.reorder_window_us, 4 * (self.max_events_per_word + 1),
+                        BATCH_EVENTS)
         # Two read buffers: while one is decoded a reader thread fills the other (readinto releases
         # the GIL), so a file that is not in the page cache streams from disk during the decode
         # instead of between decodes.
@@ -184,39 +193,31 @@ class RawWordReader(EventReader):
                                                ev_cap, tr_cap)
                     end = ahead[0] if ahead else n_words
                     while pos < end:
-                        if sink is None:
-                            ev_t = np.empty(ev_cap, T_DTYPE)
-                            ev_x = np.empty(ev_cap, XY_DTYPE)
-                            ev_y = np.empty(ev_cap, XY_DTYPE)
-                            ev_p = np.empty(ev_cap, P_DTYPE)
-                        else:
-                            ev_t, ev_x, ev_y, ev_p = sink.reserve()
+                        ev_t, ev_x, ev_y, ev_p = hold.views()
                         tr_t = np.empty(tr_cap, T_DTYPE)
                         tr_id = np.empty(tr_cap, P_DTYPE)
                         tr_value = np.empty(tr_cap, P_DTYPE)
-                        counters[:] = (0, 0, -1)
+                        counters[:] = _evt3_kernel.new_counters()
+                        state[S_WINDOW_US] = hold.window(int(state[S_T_EMITTED]))
                         pos, n, m, err = self._kernel(
                             words[:end], pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p, tr_t, tr_id,
                             tr_value, counters
                         )
                         self._account(counters, buf_offset)
                         if err:
-                            self._raise(err, words, pos, buf_offset, state, width, height)
-                        if sink is not None and n:
-                            sink.commit(n)
-                            n = 0
-                        if n or m:
-                            yield (
-                                Events(ev_t[:n], ev_x[:n], ev_y[:n], ev_p[:n]),
-                                Triggers(tr_t[:m], tr_id[:m], tr_value[:m]),
-                            )
+                            self._raise(err, words, pos, buf_offset, state, counters, width, height)
+                        yield from hold.release(n, Triggers(tr_t[:m], tr_id[:m], tr_value[:m]),
+                                                counters[C_REORDERED] > 0, int(state[S_T_EMITTED]))
                     if ahead:
                         # The first part ended in the state the second thread started from (or it did
                         # not, and the next part is decoded again from the true state).
                         pos, batches = self._join_ahead(ahead, state, words, buf_offset, width, height)
-                        yield from batches
+                        if batches is not None:
+                            yield from hold.flush()
+                            yield from hold.adopt(batches, int(state[S_T_EMITTED]))
                 buf_offset += n_words * wb
                 k = 1 - k
+        yield from hold.flush()
         if carry:
             what = (
                 f"truncated {self.label} data: {carry} trailing byte(s) at byte offset {buf_offset} "
@@ -227,9 +228,15 @@ class RawWordReader(EventReader):
             self.stats.skipped_words += 1
             self._note(what)
 
-    def _raise(self, err, words, pos, buf_offset, state, width, height) -> None:
-        what = self._describe(int(err), int(words[pos]), state, width, height)
+    def _raise(self, err, words, pos, buf_offset, state, counters, width, height) -> None:
+        what = self._describe(int(err), int(words[pos]), state, counters, width, height)
         raise DecodeError(f"{self.path}: {what} at byte offset {buf_offset + pos * self.word_bytes}")
+
+    def _beyond_window_text(self, counters: np.ndarray) -> str:
+        """What ERR_BEYOND_WINDOW means, for the message."""
+        return (f"time goes {int(counters[C_MAX_BACK_US])} us back behind the latest event, more than the "
+                f"{self.settings.reorder_window_us} us look-back within which events are sorted into place "
+                "(ReaderSettings.reorder_window_us)")
 
     def _decode_ahead(self, pool, words, pos, n_words, state, width, height, skip, ev_cap, tr_cap):
         """Start the second thread on the part after the next part of ``words`` from pos, if any.
@@ -250,12 +257,12 @@ class RawWordReader(EventReader):
             # Batch-sized outputs, as in the first thread: allocations the heap reuses, not fresh
             # pages for every part.
             batches, events, pos, err = [], 0, q, 0
-            counters = np.zeros(3, dtype=np.int64)
+            counters = _evt3_kernel.new_counters()
             while pos < end and events < SPLIT_EVENTS and not err:
                 out = (np.empty(ev_cap, T_DTYPE), np.empty(ev_cap, XY_DTYPE), np.empty(ev_cap, XY_DTYPE),
                        np.empty(ev_cap, P_DTYPE), np.empty(tr_cap, T_DTYPE), np.empty(tr_cap, P_DTYPE),
                        np.empty(tr_cap, P_DTYPE))
-                counters[:] = (0, 0, -1)
+                counters[:] = _evt3_kernel.new_counters()
                 pos, n, m, err = self._kernel(words[:end], pos, guess, width, height, skip, *out, counters)
                 batches.append((Events(out[0][:n], out[1][:n], out[2][:n], out[3][:n]),
                                 Triggers(out[4][:m], out[5][:m], out[6][:m]), counters.copy()))
@@ -265,25 +272,35 @@ class RawWordReader(EventReader):
         return q, start_state, pool.submit(second)
 
     def _join_ahead(self, ahead, state, words, buf_offset, width, height):
-        """Accept the second thread's part if it started from the true state; ``(next_pos, batches)``."""
+        """Accept the second thread's part if it started from the true state and needs no sorting
+        against the first; ``(next_pos, batches)``, batches None where it is decoded again."""
         q, start_state, future = ahead
         next_pos, err, batches, end_state = future.result()
-        if not np.array_equal(start_state, state):
-            return q, []
+        # The second part started not knowing the latest time emitted before it (S_T_EMITTED): it
+        # is taken only if it never went back, its first time not behind the first part's latest.
+        same = np.array_equal(np.delete(start_state, _SHARED_SLOTS), np.delete(state, _SHARED_SLOTS))
+        firsts = [b.t[0] for batch in batches for b in batch[:2] if len(b)]
+        if (not same or any(c[C_REORDERED] for _, _, c in batches)
+                or (firsts and min(firsts) < state[S_T_EMITTED])):
+            return q, None
         for _, _, counters in batches:
             self._account(counters, buf_offset)
+        latest = max(int(state[S_T_EMITTED]), int(end_state[S_T_EMITTED]))
         state[:] = end_state
+        state[S_T_EMITTED] = latest
         if err:
-            self._raise(err, words, next_pos, buf_offset, state, width, height)
+            self._raise(err, words, next_pos, buf_offset, state, batches[-1][2], width, height)
         return next_pos, [(ev, tr) for ev, tr, _ in batches if len(ev) or len(tr)]
 
     def _account(self, counters: np.ndarray, buf_offset: int) -> None:
-        skipped = int(counters[0])
+        skipped = int(counters[C_SKIPPED_WORDS])
         if skipped:
             self.stats.skipped_words += skipped
-            first = buf_offset + int(counters[2]) * self.word_bytes
+            first = buf_offset + int(counters[C_FIRST_SKIP]) * self.word_bytes
             self._note(f"skipped {skipped} corrupt {self.label} word(s), the first at byte offset {first}")
-        self.stats.skipped_events += int(counters[1])
+        self.stats.skipped_events += int(counters[C_DROPPED_EVENTS])
+        self.stats.reordered_events += int(counters[C_REORDERED])
+        self.stats.max_back_step_us = max(self.stats.max_back_step_us, int(counters[C_MAX_BACK_US]))
 
     def close(self) -> None:
         if self._fh is not None:

@@ -26,6 +26,14 @@ class ReaderSettings:
     """Bytes of the source read per step (bounds memory), B."""
     on_corrupt: OnCorrupt = "error"
     """'error': raise DecodeError naming file and byte offset; 'skip': skip and count."""
+    reorder_window_us: int = 1000
+    """Most an event may lie behind the latest one and still be sorted into place (stably), us.
+    Real cameras step back a few us around vector groups and time-high steps (11 us seen on a
+    Gen4.1); what lies further back is refused (or dropped with 'skip'). The reader holds the
+    last this-many us of events back until later ones cannot precede them."""
+    max_time_jump_us: int = 1_000_000
+    """A time word (or DAT record) that steps back more than this is corruption, us: no camera's
+    clock does (24/28/32-bit wraps are counted separately)."""
     decode_threads: int = 1
     """Threads of the EVT 3.0 word decoder: 1, or 2 (a second thread decodes ahead from a predicted
     state, checked when the first arrives; ~1.5x the events per second on two idle cores and up
@@ -40,6 +48,10 @@ class ReaderStats:
     """Words/records skipped as corrupt (only with on_corrupt='skip')."""
     skipped_events: int = 0
     """Decoded events dropped because they were invalid (e.g. outside the geometry)."""
+    reordered_events: int = 0
+    """Events (and triggers) that lay behind a later one in the file and were sorted into place."""
+    max_back_step_us: int = 0
+    """The largest such step back, us."""
     notes: list[str] = field(default_factory=list)
     """Human-readable notes on what was skipped and where (first few)."""
 
@@ -68,6 +80,9 @@ class EventReader(abc.ABC):
     def __init__(self, path: str | Path, settings: ReaderSettings | None = None) -> None:
         self.path = Path(path)
         self.settings = settings or ReaderSettings()
+        if not 0 <= self.settings.reorder_window_us <= self.settings.max_time_jump_us:
+            raise ValueError("ReaderSettings needs 0 <= reorder_window_us <= max_time_jump_us, got "
+                             f"{self.settings.reorder_window_us} and {self.settings.max_time_jump_us}")
         if self.settings.decode_threads not in (1, 2):
             raise ValueError(f"ReaderSettings.decode_threads must be 1 or 2, got {self.settings.decode_threads!r}")
         self.stats = ReaderStats()

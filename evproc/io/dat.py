@@ -3,8 +3,10 @@
 Layout: ``% key value`` header lines (``% Version 2``, ``% Width``, ``% Height``, ``% Date``, no
 ``% end``), then one byte event type and one byte event size (8), then 8-byte little-endian records:
 uint32 ``t`` us, uint32 ``data`` with ``x = data[13:0]``, ``y = data[27:14]``, ``p = data[31:28]``.
-``t`` wraps every 2**32 us (71.6 min): a drop of at least 2**31 counts a wrap; any other step back is
-corruption, as is a polarity other than 0/1. DAT carries no triggers.
+``t`` wraps every 2**32 us (71.6 min): a drop of at least 2**31 counts a wrap. A record behind the
+latest one is kept and counted for the reader to sort into place (as in ``evproc.io.evt2``), unless
+it is more than the state's ``S_WINDOW_US`` behind (or, more than ``S_MAX_JUMP_US``: a clock no camera
+has, corruption). A polarity other than 0/1 is corruption. DAT carries no triggers.
 """
 
 from __future__ import annotations
@@ -13,15 +15,17 @@ import numpy as np
 from numba import njit
 
 from evproc.errors import DecodeError
-from evproc.io._evt3_kernel import note_skip
+from evproc.io._evt3_kernel import (C_MAX_BACK_US, S_MAX_JUMP_US, S_T_EMITTED, S_WINDOW_US, new_state, note_back,
+                                    note_skip)
 from evproc.io._raw_reader import RawWordReader
 from evproc.io.raw_header import parse_header
 
 EVENT_SIZE_BYTES = 8
 """Bytes per Event2d record, B."""
 
-_S_WRAPS, _S_LAST_T32, _S_LAST_T = range(3)
-_ERR_TIME_BACKWARDS, _ERR_OUTSIDE, _ERR_POLARITY = 1, 2, 3
+_S_WRAPS, _S_LAST_T32 = range(2)  # then the shared S_T_EMITTED, S_WINDOW_US, S_MAX_JUMP_US
+_STATE_SIZE = 5
+_ERR_TIME_BACKWARDS, _ERR_OUTSIDE, _ERR_POLARITY, _ERR_BEYOND_WINDOW = 1, 2, 3, 4
 
 
 @njit(cache=True, nogil=True)
@@ -30,7 +34,9 @@ def decode_dat_records(words, pos, state, width, height, skip, ev_t, ev_x, ev_y,
     ev_cap = ev_t.shape[0] - 1
     wraps = state[_S_WRAPS]
     last_t32 = state[_S_LAST_T32]
-    last_t = state[_S_LAST_T]
+    last_t = state[S_T_EMITTED]
+    window = state[S_WINDOW_US]
+    max_jump = state[S_MAX_JUMP_US]
     n = 0
     err = 0
     nw = words.shape[0]
@@ -44,13 +50,19 @@ def decode_dat_records(words, pos, state, width, height, skip, ev_t, ev_x, ev_y,
         w_wraps = wraps + 1 if last_t32 - t32 >= (1 << 31) else wraps
         t = (w_wraps << 32) | t32
         code = 0
-        if t < last_t:
+        if t < last_t - max_jump:
             code = _ERR_TIME_BACKWARDS
+        elif t < last_t - window:
+            code = _ERR_BEYOND_WINDOW
+            if not skip:
+                counters[C_MAX_BACK_US] = last_t - t  # for the message
         elif p > 1:
             code = _ERR_POLARITY
         elif x >= width or y >= height:
             code = _ERR_OUTSIDE
         if code == 0:
+            if t < last_t:
+                note_back(counters, 1, last_t - t)
             ev_t[n] = t
             ev_x[n] = x
             ev_y[n] = y
@@ -58,18 +70,18 @@ def decode_dat_records(words, pos, state, width, height, skip, ev_t, ev_x, ev_y,
             n += 1
             wraps = w_wraps
             last_t32 = t32
-            last_t = t
+            last_t = max(last_t, t)
         elif not skip:
             err = code
             break
-        elif code == _ERR_OUTSIDE:
+        elif code == _ERR_OUTSIDE or code == _ERR_BEYOND_WINDOW:
             counters[1] += 1
         else:
             note_skip(counters, pos)
         pos += 1
     state[_S_WRAPS] = wraps
     state[_S_LAST_T32] = last_t32
-    state[_S_LAST_T] = last_t
+    state[S_T_EMITTED] = last_t
     return pos, n, 0, err
 
 
@@ -111,15 +123,20 @@ class DatReader(RawWordReader):
         return self._raw.data_offset + 2
 
     def _new_state(self) -> np.ndarray:
-        return np.zeros(3, dtype=np.int64)
+        return new_state(_STATE_SIZE, window_us=self.settings.reorder_window_us,
+                         max_jump_us=self.settings.max_time_jump_us)
 
     def _kernel(self, *args):
         return decode_dat_records(*args)
 
-    def _describe(self, err: int, word: int, state: np.ndarray, width: int, height: int) -> str:
+    def _describe(self, err: int, word: int, state: np.ndarray, counters: np.ndarray, width: int,
+                  height: int) -> str:
         t32, data = word & 0xFFFFFFFF, word >> 32
         if err == _ERR_TIME_BACKWARDS:
-            return f"time goes backwards (record t={t32} us after t={int(state[_S_LAST_T])} us)"
+            return (f"time jumps back (record t={t32} us after t={int(state[S_T_EMITTED])} us), more than the "
+                    f"{self.settings.max_time_jump_us} us a camera's clock can step back")
+        if err == _ERR_BEYOND_WINDOW:
+            return self._beyond_window_text(counters)
         if err == _ERR_POLARITY:
             return f"record polarity {(data >> 28) & 0xF} is not 0 or 1"
         x, y = data & 0x3FFF, (data >> 14) & 0x3FFF

@@ -9,9 +9,11 @@ see ``evproc.io.evt3_writer`` for the layouts). Where a decoder has to decide, t
   carry into TIME_HIGH: the TIME_HIGH word that precedes it already carries the new period.
   (expelliarmus counts such a decrease as an extra ``time_low`` overflow and so runs 4096 us ahead
   per period change; evlib ignores the 24-bit wraps: ``tests/io/test_evt3.py`` records both.)
-- A TIME_HIGH drop of >= 2048 (half its range) counts one 24-bit wrap (16.777216 s); any other
-  backwards step of time is corruption: DecodeError with the byte offset, or with
-  ``on_corrupt='skip'`` the word is skipped and counted, so output ``t`` is always non-decreasing.
+- A TIME_HIGH drop of >= 2048 (half its range) counts one 24-bit wrap (16.777216 s). Time may
+  otherwise go back, as the format allows (see ``_evt3_kernel``): events behind the latest are
+  kept and sorted into place (``ReaderSettings.reorder_window_us``); a TIME_HIGH more than
+  ``ReaderSettings.max_time_jump_us`` back is corruption: DecodeError with the byte offset, or with
+  ``on_corrupt='skip'`` the word is skipped and counted. Output ``t`` is always non-decreasing.
 - Events and triggers before the first TIME_HIGH have no time (Metavision also waits for one) and
   are dropped, counted in ``stats.skipped_events``; likewise events before the first EVT_ADDR_Y.
 - OTHERS, CONTINUED_4, CONTINUED_12 (IMU and other extensions) are skipped; undefined word types
@@ -37,19 +39,23 @@ class Evt3Reader(RawWordReader):
     max_events_per_word = kernel.VECTOR_MAX_EVENTS
 
     def _new_state(self) -> np.ndarray:
-        return kernel.new_state()
+        return kernel.new_state(window_us=self.settings.reorder_window_us, max_jump_us=self.settings.max_time_jump_us)
 
     def _kernel(self, *args):
         return kernel.decode_words(*args)
 
-    def _describe(self, err: int, word: int, state: np.ndarray, width: int, height: int) -> str:
+    def _describe(self, err: int, word: int, state: np.ndarray, counters: np.ndarray, width: int,
+                  height: int) -> str:
         kind = word >> 12
         if err == kernel.ERR_UNKNOWN_TYPE:
             return f"undefined EVT 3.0 word type 0x{kind:X} (word 0x{word:04X})"
         if err == kernel.ERR_TIME_BACKWARDS:
-            name = "EVT_TIME_HIGH" if kind == 0x8 else "EVT_TIME_LOW"
             now = (int(state[kernel.S_HIGH]) << 12) | int(state[kernel.S_LOW])
-            return f"time goes backwards ({name} 0x{word & 0xFFF:03X} while the 24-bit time is 0x{now:06X})"
+            back = now - ((word & 0xFFF) << 12)
+            return (f"time jumps {back} us back (EVT_TIME_HIGH 0x{word & 0xFFF:03X} while the 24-bit time is "
+                    f"0x{now:06X}), more than the {self.settings.max_time_jump_us} us a camera's clock can step back")
+        if err == kernel.ERR_BEYOND_WINDOW:
+            return self._beyond_window_text(counters)
         if err == kernel.ERR_Y_OUTSIDE:
             return f"event row y={int(state[kernel.S_Y])} outside {self._geometry_text(width, height)}"
         if kind == 0x2:

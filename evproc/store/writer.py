@@ -129,15 +129,16 @@ class _Column:
             if self.filled == self.unit:
                 self.flush()
 
-    def commit(self, n: int) -> None:
-        """Take ``n`` values written in place after the filled part (see StoreWriter.reserve)."""
+    def commit(self, n: int, keep: int = 0) -> None:
+        """Take ``n`` values written in place after the filled part (see StoreWriter.reserve); the
+        ``keep`` values written after those move with them into the next buffer, uncommitted."""
         self.filled += n
         while self.filled >= self.unit:  # a small unit (tests) may take several
-            self.flush()
+            self.flush(keep)
 
-    def flush(self) -> None:
+    def flush(self, keep: int = 0) -> None:
         """Hand the buffered values (one unit at most) to the writer thread and continue in another
-        buffer, which starts with whatever was committed past the unit."""
+        buffer, which starts with whatever was committed past the unit (and ``keep`` more)."""
         if self.filled == 0:
             return
         count = min(self.filled, self.unit)
@@ -145,7 +146,7 @@ class _Column:
         full = self.buffer
         self.buffer = self._spare.pop() if self._spare else np.empty(self.unit + RESERVE_SLACK, self.dtype)
         over = self.filled - count
-        self.buffer[:over] = full[count : self.filled]
+        self.buffer[: over + keep] = full[count : self.filled + keep]
         if self._direct is not None:
             # The array keeps shape 0 until close(): direct chunks need no resize on the way.
             full[count : self.unit] = 0  # a last, partial chunk is stored padded with the fill value
@@ -265,9 +266,10 @@ class StoreWriter:
         self._check_open()
         return tuple(c.buffer[c.filled :] for c in (self._t, self._x, self._y, self._p))
 
-    def commit(self, n: int, *, verified: bool = False) -> None:
+    def commit(self, n: int, *, verified: bool = False, keep: int = 0) -> None:
         """Append the first ``n`` events written into the views of :meth:`reserve`, checked as
-        :meth:`append` checks a batch.
+        :meth:`append` checks a batch; the ``keep`` events written after them stay uncommitted at
+        the front of the next :meth:`reserve` (a decoder's look-back, see ``evproc.io._holdback``).
 
         ``verified=True`` is for a decoder that has already checked, event by event as it decoded,
         that t never decreases, that x and y lie inside this store's geometry and that p is 0 or 1
@@ -275,8 +277,8 @@ class StoreWriter:
         to the previous batch: the three scans over the batch cost 1.2-1.5 ms per 1 M events on
         the decoding thread, which is the critical path of an ingest (~12 % of it)."""
         self._check_open()
-        if not 0 <= n <= self._t.buffer.size - self._t.filled:
-            raise StoreError(f"{self.path}: cannot commit {n} events into the reserved space")
+        if not (0 <= n and 0 <= keep and n + keep <= self._t.buffer.size - self._t.filled):
+            raise StoreError(f"{self.path}: cannot commit {n} (+{keep} kept) events into the reserved space")
         if n == 0:
             return
         t, x, y, p = (c.buffer[c.filled : c.filled + n] for c in (self._t, self._x, self._y, self._p))
@@ -286,7 +288,7 @@ class StoreWriter:
             self._check(t, x, y, p)
         self.t_last_us = int(t[-1])  # read before commit() may hand the buffer to a writer thread
         for column in (self._t, self._x, self._y, self._p):
-            column.commit(n)
+            column.commit(n, keep)
         self.n_events += n
 
     def _check(self, t: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray) -> None:

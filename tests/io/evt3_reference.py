@@ -14,19 +14,18 @@ little-endian word has its type in bits 15..12:
     0xA EXT_TRIGGER   bits 11..8 channel id, bit 0 value
 
 Conventions (the same decisions ``evproc.io.evt3`` documents): time needs a first TIME_HIGH; a
-higher TIME_HIGH restarts TIME_LOW at 0; a TIME_HIGH drop of at least 2048 is a 24-bit wrap; any
-other backwards time is corruption; events need a row (EVT_ADDR_Y) and vectors a base.
+higher TIME_HIGH restarts TIME_LOW at 0; a TIME_HIGH drop of at least 2048 is a 24-bit wrap; a
+TIME_LOW may go back, and so may a TIME_HIGH, restarting TIME_LOW at 0, unless it jumps more than
+``max_jump_us`` back (corruption); events need a row (EVT_ADDR_Y) and vectors a base. Then evproc's
+time policy, as in ``raw_references``: an event or trigger more than ``window_us`` behind the latest
+is refused (dropped with skip), the rest is kept and the output sorted by time, stably.
 """
 
 from __future__ import annotations
 
 import struct
 
-
-class Corrupt(Exception):
-    def __init__(self, byte_offset: int, why: str) -> None:
-        super().__init__(f"{why} at byte offset {byte_offset}")
-        self.byte_offset = byte_offset
+from raw_references import MAX_JUMP_US, WINDOW_US, Corrupt, _Policy, _sorted
 
 
 def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = False):
@@ -34,6 +33,12 @@ def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = F
 
     events: list of (t, x, y, p); triggers: list of (t, id, value). Raises Corrupt unless ``skip``.
     """
+    return decode_with_stats(payload, width, height, skip)[:4]
+
+
+def decode_with_stats(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = False,
+                      window_us: int = WINDOW_US, max_jump_us: int = MAX_JUMP_US):
+    """``decode``, plus the events/triggers sorted into place and the largest step back, us."""
     events: list[tuple[int, int, int, int]] = []
     triggers: list[tuple[int, int, int]] = []
     skipped = 0
@@ -45,6 +50,7 @@ def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = F
     row = None
     vbase = None
     vpol = 0
+    policy = _Policy(skip, window_us)
 
     def now() -> int:
         return loops * 16777216 + th * 4096 + tl
@@ -54,11 +60,15 @@ def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = F
         if not time_known or row is None:
             dropped += 1
             return
+        if now() < policy.latest - window_us:
+            policy.admit(now(), offset)  # refuses, or counts it dropped
+            return
         if x >= width or row >= height:
             if skip:
                 dropped += 1
                 return
             raise Corrupt(offset, "outside geometry")
+        policy.admit(now(), offset)
         events.append((now(), x, row, p))
 
     n_words = len(payload) // 2
@@ -87,14 +97,8 @@ def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = F
                         emit(vbase + i, vpol, offset)
             vbase += nbits
         elif typ == 0x6:
-            if not time_known:
-                continue
-            if body < tl:
-                if not skip:
-                    raise Corrupt(offset, "time backwards")
-                skipped += 1
-                continue
-            tl = body
+            if time_known:
+                tl = body
         elif typ == 0x8:
             if not time_known:
                 time_known = True
@@ -105,13 +109,16 @@ def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = F
                 if th - body >= 2048:
                     loops += 1
                     th, tl = body, 0
+                elif (th - body) * 4096 + tl <= max_jump_us:
+                    th, tl = body, 0
                 elif not skip:
-                    raise Corrupt(offset, "time backwards")
+                    raise Corrupt(offset, "time jumps back")
                 else:
                     skipped += 1
         elif typ == 0xA:
             if time_known:
-                triggers.append((now(), (body >> 8) & 0xF, body & 1))
+                if policy.admit(now(), offset):
+                    triggers.append((now(), (body >> 8) & 0xF, body & 1))
             else:
                 dropped += 1
         elif typ in (0x7, 0xE, 0xF):
@@ -124,4 +131,5 @@ def decode(payload: bytes, width: int = 2048, height: int = 2048, skip: bool = F
         if not skip:
             raise Corrupt(len(payload) - 1, "truncated")
         skipped += 1
-    return events, triggers, skipped, dropped
+    return (_sorted(events), _sorted(triggers), skipped, dropped + policy.dropped, policy.reordered,
+            policy.max_back_us)

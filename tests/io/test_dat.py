@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conformance import ReaderConformance, canonical, random_events
+from raw_references import dat_decode
 
 from evproc.errors import DecodeError, OutputError
 from evproc.events import Events
@@ -20,22 +21,8 @@ HEADER = b"% Data file containing Event2D events.\n% Version 2\n% Date 2019-04-0
 
 
 def reference_decode(payload: bytes, width: int = 640, height: int = 480):
-    """Literal decoder: records of uint32 t, uint32 data (x bits 13..0, y 27..14, p 31..28)."""
-    out = []
-    wraps = 0
-    prev = None
-    for k in range(len(payload) // 8):
-        t32, data = struct.unpack_from("<II", payload, 8 * k)
-        if prev is not None and prev - t32 >= 2**31:
-            wraps += 1
-        prev = t32
-        x, y, p = data & 0x3FFF, (data >> 14) & 0x3FFF, data >> 28
-        if x >= width or y >= height or p > 1:
-            raise ValueError(8 * k)
-        out.append((wraps * 2**32 + t32, x, y, p))
-    if len(payload) % 8:
-        raise ValueError(len(payload) - len(payload) % 8)
-    return out
+    """The literal decoder's events (tests/io/raw_references.py)."""
+    return dat_decode(payload, width, height)[0]
 
 
 def records(t32, x, y, p) -> bytes:
@@ -101,7 +88,8 @@ def test_expelliarmus_agrees(tmp_path, rng):
 def test_bad_records(tmp_path):
     base = HEADER + b"\x0c\x08"
     cases = {
-        "backwards": (records([10, 5], [1, 1], [1, 1], [0, 0]), "time goes backwards"),
+        "backwards": (records([2_000_010, 5], [1, 1], [1, 1], [0, 0]), "time jumps back"),
+        "behind": (records([5000, 10], [1, 1], [1, 1], [0, 0]), "time goes 4990 us back"),
         "polarity": (records([10, 11], [1, 1], [1, 1], [0, 3]), "record polarity 3"),
         "outside": (records([10, 11], [1, 700], [1, 1], [0, 1]), "event x=700, y=1 outside the 640x480"),
     }
@@ -111,8 +99,26 @@ def test_bad_records(tmp_path):
         with pytest.raises(DecodeError, match=f"{name}.dat: {message}.*byte offset {len(base) + 8}"):
             fast(path)
         got, stats = fast(path, on_corrupt="skip")
-        assert got == [(10, 1, 1, 0)]
+        assert got == [(struct.unpack_from("<I", payload)[0], 1, 1, 0)]
         assert stats.skipped_words + stats.skipped_events == 1
+
+
+def test_records_a_few_us_back_are_sorted_into_place(tmp_path, rng):
+    """ATIS-era files step back by a few us; every record is kept, stably sorted, and counted."""
+    n = 4000
+    t = np.cumsum(rng.integers(0, 30, n)) + 100
+    back = rng.random(n) < 0.1
+    t = np.where(back, np.maximum(t - rng.integers(1, 900, n), 0), t)  # within the 1000 us look-back
+    x, y, p = rng.integers(0, 640, n), rng.integers(0, 480, n), rng.integers(0, 2, n)
+    payload = records(t, x, y, p)
+    path = tmp_path / "b.dat"
+    path.write_bytes(HEADER + b"\x0c\x08" + payload)
+    want, _, _, reordered, max_back = dat_decode(payload, 640, 480)
+    assert reordered > 100 and want == sorted(zip(t.tolist(), x.tolist(), y.tolist(), p.tolist()), key=lambda e: e[0])
+    for chunk_bytes in (8, 1000, 1 << 20):
+        got, stats = fast(path, chunk_bytes=chunk_bytes)
+        assert got == want, f"chunk_bytes={chunk_bytes}"
+        assert (stats.reordered_events, stats.max_back_step_us) == (reordered, max_back)
 
 
 def test_header_without_type_size_bytes(tmp_path):

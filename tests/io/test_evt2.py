@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conformance import ReaderConformance, canonical, random_events, random_triggers
+from raw_references import Corrupt, evt2_decode
 
 from evproc.errors import DecodeError, OutputError
 from evproc.events import Events, Triggers
@@ -21,58 +22,8 @@ HEADER = b"% evt 2.0\n% format EVT2;height=720;width=1280\n% end\n"
 
 
 def reference_decode(payload: bytes, width: int = 1280, height: int = 720, skip: bool = False):
-    """Literal EVT 2.0 decoder: 32-bit LE words, type = bits 31..28.
-
-    CD_OFF 0 / CD_ON 1: t low 6 bits at 27..22, x at 21..11, y at 10..0; TIME_HIGH 8: bits 27..0 are
-    t bits 33..6; EXT_TRIGGER 0xA: t low at 27..22, id at 12..8, value at bit 0; 0xE/0xF ignored.
-    """
-    events, triggers, skipped, dropped = [], [], 0, 0
-    th = None
-    wraps = 0
-    last = -1
-    for k in range(len(payload) // 4):
-        (w,) = struct.unpack_from("<I", payload, 4 * k)
-        typ = w >> 28
-        if typ == 8:
-            v = w & 0x0FFFFFFF
-            if th is not None and v < th:
-                if th - v >= 1 << 27:
-                    wraps += 1
-                elif skip:
-                    skipped += 1
-                    continue
-                else:
-                    raise ValueError(4 * k)
-            th = v
-        elif typ in (0, 1, 0xA):
-            if th is None:
-                dropped += 1
-                continue
-            t = wraps * 2**34 + th * 64 + ((w >> 22) & 63)
-            if t < last:
-                if skip:
-                    skipped += 1
-                    continue
-                raise ValueError(4 * k)
-            if typ == 0xA:
-                triggers.append((t, (w >> 8) & 31, w & 1))
-                last = t
-                continue
-            x, y = (w >> 11) & 2047, w & 2047
-            if x >= width or y >= height:
-                if skip:
-                    dropped += 1
-                    continue
-                raise ValueError(4 * k)
-            events.append((t, x, y, typ))
-            last = t
-        elif typ in (0xE, 0xF):
-            pass
-        elif skip:
-            skipped += 1
-        else:
-            raise ValueError(4 * k)
-    return events, triggers, skipped, dropped
+    """The literal decoder (tests/io/raw_references.py): (events, triggers, skipped, dropped)."""
+    return evt2_decode(payload, width, height, skip)[:4]
 
 
 def random_words(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -134,9 +85,9 @@ def test_corrupt_streams(tmp_path, rng):
     got_ev, got_tr, stats = fast(path, chunk_bytes=999, on_corrupt="skip")
     assert (got_ev, got_tr) == (want_ev, want_tr)
     assert stats.skipped_words == skipped > 0 and stats.skipped_events == dropped
-    with pytest.raises(ValueError) as want:
+    with pytest.raises(Corrupt) as want:
         reference_decode(payload)
-    with pytest.raises(DecodeError, match=f"k.raw.*byte offset {len(HEADER) + want.value.args[0]}$"):
+    with pytest.raises(DecodeError, match=f"k.raw.*byte offset {len(HEADER) + want.value.byte_offset}$"):
         fast(path)
 
 

@@ -20,8 +20,9 @@ def accepted(monkeypatch):
 
     def spy(self, ahead, state, *args):
         count["parts"] += 1
-        count["accepted"] += bool(np.array_equal(ahead[1], state))
-        return original(self, ahead, state, *args)
+        result = original(self, ahead, state, *args)
+        count["accepted"] += result[1] is not None  # None: the part is decoded again
+        return result
 
     monkeypatch.setattr(_raw_reader.RawWordReader, "_join_ahead", spy)
     return count
@@ -72,16 +73,20 @@ def test_split_point_predicts_the_decoded_state(rng):
 
     for _ in range(20):
         words = random_words(rng, 3000)
-        q, guess = k.split_point(words, int(rng.integers(0, 2500)), k.new_state())
+        limits = {"window_us": 1000, "max_jump_us": 1_000_000}
+        q, guess = k.split_point(words, int(rng.integers(0, 2500)), k.new_state(**limits))
         if q < 0:
             continue
-        state = k.new_state()
+        state = k.new_state(**limits)
         cap = 12 * q + 12
         out = (np.empty(cap, np.int64), np.empty(cap, np.uint16), np.empty(cap, np.uint16), np.empty(cap, np.uint8))
         tr = (np.empty(q + 1, np.int64), np.empty(q + 1, np.uint8), np.empty(q + 1, np.uint8))
-        pos, _, _, err = k.decode_words(words[:q], 0, state, 1280, 720, False, *out, *tr, np.zeros(3, np.int64))
+        pos, _, _, err = k.decode_words(words[:q], 0, state, 1280, 720, False, *out, *tr, k.new_counters())
         assert (pos, err) == (q, 0)
-        np.testing.assert_array_equal(guess, state)
+        # All but the latest emitted time, which the prediction leaves unknown (-1): the join
+        # checks the second part against it instead.
+        np.testing.assert_array_equal(np.delete(guess, k.S_T_EMITTED), np.delete(state, k.S_T_EMITTED))
+        assert guess[k.S_T_EMITTED] == -1
 
 
 def test_two_decode_threads_at_the_real_part_size_equal_one(tmp_path, rng, accepted):

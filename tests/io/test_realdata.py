@@ -56,6 +56,26 @@ def test_raw_bit_exact_against_evlib(stores, name):
     np.testing.assert_array_equal(p, (frame["polarity"].to_numpy() > 0).astype(np.uint8))
 
 
+@pytest.mark.parametrize("name", [f for f, *_ in FILES if f.endswith(".raw")])
+def test_raw_bit_exact_against_the_literal_decoder(stores, name):
+    """The literal word-by-word decoders (with evproc's time policy) on the real payloads, and the
+    store's count of events sorted into place (none: these cameras' times never go back here)."""
+    import evt3_reference
+    from raw_references import evt2_decode
+
+    from evproc.io.raw_header import parse_header
+
+    src, store = stores[name]
+    data = src.read_bytes()
+    payload = data[parse_header(data).data_offset :]
+    decode = evt3_reference.decode_with_stats if "evt3" in name else evt2_decode
+    events, triggers, skipped, dropped, reordered, max_back_us = decode(payload, store.width, store.height)
+    got = np.stack(_columns(store), axis=1)
+    np.testing.assert_array_equal(got, np.array(events, dtype=np.int64).reshape(-1, 4))
+    assert (len(triggers), skipped, dropped) == (store.attrs["n_triggers"], 0, 0)
+    assert (store.attrs["reordered_events"], store.attrs["max_back_step_us"]) == (reordered, max_back_us)
+
+
 def test_dat_bit_exact_against_expelliarmus_and_the_literal_decoder(stores):
     from raw_references import dat_decode
 
@@ -64,7 +84,7 @@ def test_dat_bit_exact_against_expelliarmus_and_the_literal_decoder(stores):
     payload = src.read_bytes()
     start = payload.index(b"\n% Date") + 1
     start = payload.index(b"\n", start) + 1 + 2  # the last header line, then event type and size bytes
-    want = np.array(dat_decode(payload[start:], 304, 240), dtype=np.int64).reshape(-1, 4)
+    want = np.array(dat_decode(payload[start:], 304, 240)[0], dtype=np.int64).reshape(-1, 4)
     np.testing.assert_array_equal(np.stack([t, x, y, p], axis=1), want)
     expelliarmus = pytest.importorskip("expelliarmus")
     arr = expelliarmus.Wizard(encoding="dat").read(src)

@@ -34,8 +34,10 @@ class CheckingSink:
     def reserve(self):
         return self.bufs
 
-    def commit(self, n: int) -> None:
+    def commit(self, n: int, keep: int = 0) -> None:
         self.check(*(b[:n] for b in self.bufs))
+        for b in self.bufs:  # the events kept uncommitted start the next reserve(), as in StoreWriter
+            b[:keep] = b[n : n + keep].copy()
 
     def check(self, t, x, y, p) -> None:
         if not t.size:
