@@ -184,7 +184,8 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
     # a time sends every event word to the checked paths (row_ok false), which refuse or drop it.
     behind = t < t_emitted  # events now would lie behind the latest: counted where time moves on
     time_ok = t >= t_emitted - state[S_WINDOW_US]
-    row_ok = have_time and have_y and y < height and time_ok
+    time_usable = have_time and time_ok  # events may be given the current time
+    row_ok = time_usable and have_y and y < height
     n = 0
     m = 0
     err = ERR_NONE
@@ -224,7 +225,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
         elif kind == 0x0:  # EVT_ADDR_Y (bit 11: system type, not needed)
             y = w & 0x7FF
             have_y = True
-            row_ok = have_time and y < height and time_ok
+            row_ok = time_usable and y < height
             # Scattered events come as EVT_ADDR_Y, EVT_ADDR_X pairs: 96 % of the words of a
             # thesis-like recording (2.0 words per event). The run of row and column words that
             # follows is decoded here, in a loop of its own (as vectors after VECT_BASE_X): 13 %
@@ -269,6 +270,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
                 if new_low < low or behind:
                     t_emitted, nm_mark, behind, time_ok = _time_step(
                         t, t_new, behind, t_emitted, nm_mark, n + m, ev_t, n, tr_t, m, state[S_WINDOW_US], counters)
+                    time_usable = time_ok
                     row_ok = have_y and y < height and time_ok
                 low = new_low
                 t = t_new
@@ -279,6 +281,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
                 high = new_high
                 low = 0
                 have_time = True
+                time_usable = time_ok
                 row_ok = have_y and y < height and time_ok
             elif new_high > high:
                 high = new_high
@@ -300,6 +303,7 @@ def decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y, ev_p,
             if t < t_old or behind:
                 t_emitted, nm_mark, behind, time_ok = _time_step(
                     t_old, t, behind, t_emitted, nm_mark, n + m, ev_t, n, tr_t, m, state[S_WINDOW_US], counters)
+                time_usable = time_ok
                 row_ok = have_y and y < height and time_ok
         elif kind == 0xA:  # EXT_TRIGGER
             if m == tr_cap:

@@ -70,7 +70,11 @@ class Holdback:
             elif self._tail is None:  # the held events would crowd the sink's buffer: take them out
                 self._tail = tuple(column[: self.held].copy() for column in view)
         if not self._in_sink:
-            view = tuple(np.empty(self.ev_cap + self.held, dtype) for dtype in _DTYPES)
+            # One size (the batch) unless more than half of it is held: the allocator then hands
+            # back the same, already mapped memory each batch (sizes that vary with the look-back
+            # cost fresh pages: 6 % of the decode on the LED file).
+            size = self.ev_cap if 2 * self.held <= self.ev_cap else self.ev_cap + self.held
+            view = tuple(np.empty(size, dtype) for dtype in _DTYPES)
             if self.held:
                 for column, tail in zip(view, self._tail):
                     column[: self.held] = tail
