@@ -59,6 +59,12 @@ class InfoResult:
     """Stores: 'crc32c' or 'none' (written before checksums: unverified)."""
     verified: str | None = None
     """Stores with ``verify``: what the verification read found (one line)."""
+    geometry_source: str | None = None
+    """Where the geometry came from: a header line, inferred from a header field, or the flag."""
+    reordered_events: int = 0
+    """Events (and triggers) that lay behind a later one in the file and were sorted into place."""
+    max_back_step_us: int = 0
+    """The largest such step back, us."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,6 +72,8 @@ class InfoResult:
     def lines(self) -> list[str]:
         """Human-readable summary, one fact per line."""
         geo = f"{self.width}x{self.height} px" if self.width is not None else "not stated"
+        if self.width is not None and self.geometry_source:
+            geo += f" ({self.geometry_source})"
         out = [f"path:       {self.path}", f"kind:       {self.kind}"]
         if self.source:
             out.append(f"source:     {self.source}")
@@ -74,7 +82,9 @@ class InfoResult:
                 f"duration:   {self.duration_s:.6f} s",
                 f"mean rate:  {self.mean_rate_ev_s / 1e6:.3f} M events/s",
                 f"peak rate:  {self.peak_rate_ev_s / 1e6:.3f} M events/s (1 ms bins)",
-                f"geometry:   {geo}", f"triggers:   {self.n_triggers:,}", f"skipped:    {self.skipped:,}"]
+                f"geometry:   {geo}", f"triggers:   {self.n_triggers:,}", f"skipped:    {self.skipped:,}",
+                f"reordered:  {self.reordered_events:,} events sorted into place (at most "
+                f"{self.max_back_step_us} us back)"]
         if self.checksums == "crc32c":
             out.append("checksums:  crc32c on every chunk, checked on every read (--verify reads them all)")
         elif self.checksums is not None:
@@ -113,7 +123,8 @@ def _store_info(path: Path, verify: bool) -> InfoResult:
                       s.width, s.height, int(s.attrs.get("n_triggers", 0)), int(s.attrs.get("skipped", 0)),
                       dict(s.attrs.get("source_header", {})),
                       f"{s.attrs.get('source_name')} ({s.attrs.get('source_format')})",
-                      "crc32c" if s.checksummed else "none", verified)
+                      "crc32c" if s.checksummed else "none", verified, s.attrs.get("geometry_source"),
+                      int(s.attrs.get("reordered_events", 0)), int(s.attrs.get("max_back_step_us", 0)))
 
 
 def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
@@ -144,4 +155,7 @@ def _file_info(path: Path, settings: ReaderSettings | None) -> InfoResult:
         skipped = reader.stats.skipped
         duration_s, mean, peak_rate = _rates(n, t_first, t_last, peak)
         return InfoResult(str(path), reader.format_name, n, t_first, t_last, duration_s, mean, peak_rate,
-                          reader.width, reader.height, n_trig, skipped, dict(reader.header))
+                          reader.width, reader.height, n_trig, skipped, dict(reader.header),
+                          geometry_source=reader.geometry_source,
+                          reordered_events=reader.stats.reordered_events,
+                          max_back_step_us=reader.stats.max_back_step_us)
