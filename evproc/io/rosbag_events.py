@@ -31,6 +31,8 @@ import numpy as np
 from evproc.errors import DecodeError
 from evproc.events import P_DTYPE, T_DTYPE, XY_DTYPE, Events, Triggers
 from evproc.io import _evt3_kernel, bag_codecs
+from evproc.io._holdback import Holdback
+from evproc.io._raw_reader import RawWordReader
 from evproc.io.bag import Bag, BagTopic, open_bag, storage_kind
 from evproc.io.base import EventReader, ReaderSettings
 from evproc.io.evt3 import Evt3Reader
@@ -65,8 +67,12 @@ class BagEventReader(EventReader):
             self._bag.close()
             raise
         self._encoding = first.encoding
+        # What the messages state (0 x 0: nothing); every message must say the same. ``_width`` and
+        # ``_height`` are the decode geometry, which --geometry replaces (EventReader.use_geometry).
+        self._msg_geometry = (int(first.width) or None, int(first.height) or None)
         if first.width and first.height:
             self._width, self._height = int(first.width), int(first.height)
+            self._geometry_source = "message width/height"
         self._header = {"ros_topic": self._topic.topic, "ros_msgtype": self._topic.msgtype,
                         "ros_version": str(self._bag.ros_version), "encoding": self._encoding,
                         "frame_id": first.frame_id}
@@ -151,9 +157,10 @@ class BagEventReader(EventReader):
     def _check_message(self, index: int, stamp_ns: int, encoding: str, width: int, height: int) -> None:
         if encoding != self._encoding:
             raise DecodeError(f"{self._where(index, stamp_ns)}: encoding {encoding!r} after {self._encoding!r}")
-        if (int(width) or None, int(height) or None) != (self._width, self._height):
+        if (int(width) or None, int(height) or None) != self._msg_geometry:
+            w, h = self._msg_geometry
             raise DecodeError(f"{self._where(index, stamp_ns)}: geometry {width}x{height} after "
-                              f"{self._width}x{self._height} px")
+                              f"{w or 0}x{h or 0} px")
 
     def _packets(self) -> Iterator[tuple[int, int, object]]:
         """``(index, header_stamp_ns, EventPacket)`` in the bag's order, each checked against the first."""
@@ -163,16 +170,13 @@ class BagEventReader(EventReader):
             self._check_message(index, stamp_ns, msg.encoding, msg.width, msg.height)
             yield index, stamp_ns, msg
 
-    def _words(self) -> Iterator[tuple[Events, Triggers]]:
-        """EVT 3.0 or libcaer_cmp packets through their compiled word loops, state carried."""
-        width, height = self._geometry()
-        skip = self.settings.on_corrupt == "skip"
-        evt3 = self._encoding == "evt3"
-        slack = _evt3_kernel.VECTOR_MAX_EVENTS if evt3 else bag_codecs.CMP_MAX_EVENTS
-        state = _evt3_kernel.new_state() if evt3 else bag_codecs.new_cmp_state()
-        counters = np.zeros(3, dtype=np.int64)
-        out = _Batch(BATCH_EVENTS + slack)
-        carry = np.empty(0, np.uint8)  # an odd byte at a packet's end starts the next packet's first word
+    # The RAW readers' wording of EVT 3.0 errors (Evt3Reader._describe reads these two).
+    _geometry_text = RawWordReader._geometry_text
+    _beyond_window_text = RawWordReader._beyond_window_text
+
+    def _packet_words(self, skip: bool) -> Iterator[tuple[int, int, object, np.ndarray]]:
+        """``(index, stamp_ns, packet, 16-bit words)``; an odd byte at a packet's end starts the next one's first word."""
+        carry = np.empty(0, np.uint8)
         for index, stamp_ns, msg in self._packets():
             if msg.is_bigendian:
                 raise DecodeError(f"{self._where(index, stamp_ns)}: is_bigendian is set; {self._encoding} "
@@ -182,48 +186,80 @@ class BagEventReader(EventReader):
             data = np.concatenate([carry, np.asarray(msg.events, dtype=np.uint8)])
             usable = data.size - data.size % 2
             carry = data[usable:]
-            words = data[:usable].view("<u2")
-            if not evt3:
-                state[bag_codecs.CMP_HIGH] = state[bag_codecs.CMP_LOW] = 0
-            first = out.n
-            pos = 0
-            while pos < words.size:
-                counters[:] = (0, 0, -1)
-                if evt3:
-                    pos, n, m, err = _evt3_kernel.decode_words(
-                        words, pos, state, width, height, skip, out.t[out.n:], out.x[out.n:], out.y[out.n:],
-                        out.p[out.n:], out.tr_t[out.m:], out.tr_id[out.m:], out.tr_value[out.m:], counters)
-                else:
-                    pos, n, err = bag_codecs.decode_libcaer_cmp(
-                        words, pos, state, msg.time_base // 1000, width, height, skip, out.t[out.n:],
-                        out.x[out.n:], out.y[out.n:], out.p[out.n:], counters)
-                    m = 0
-                self._account(counters, index, stamp_ns)
-                if err:
-                    # The RAW reader's wording; its describer reads only the code, word, state and geometry.
-                    what = Evt3Reader._describe(self, int(err), int(words[pos]), state, width, height) if evt3 \
-                        else _describe_cmp(int(err), int(words[pos]), state, width, height)
-                    raise DecodeError(f"{self._where(index, stamp_ns)}: {what} at byte {2 * pos} of its "
-                                      "events (packets out of order, or corrupt?)")
-                if not evt3:
-                    self._check_order(out.t[out.n : out.n + n], out.last_t if out.n else self._last_t,
-                                      index, stamp_ns)
-                if first == out.n and n:
-                    self._stamp(int(out.t[out.n]), stamp_ns)
-                out.n += n
-                out.m += m
-                if pos < words.size:  # an output filled up: hand the batch on, continue in a fresh one
-                    yield from self._flush(out)
-                    first = out.n
-            if out.n >= BATCH_EVENTS // 2:
-                yield from self._flush(out)
-        yield from self._flush(out)
+            yield index, stamp_ns, msg, data[:usable].view("<u2")
         if carry.size:
             what = f"{self._encoding} events end with an odd byte (half a 16-bit word)"
             if not skip:
                 raise DecodeError(f"{self.path}: topic {self._topic.topic}: {what}")
             self.stats.skipped_words += 1
             self._note(what)
+
+    def _words(self) -> Iterator[tuple[Events, Triggers]]:
+        """EVT 3.0 or libcaer_cmp packets through their compiled word loops, state carried."""
+        width, height = self._geometry()
+        skip = self.settings.on_corrupt == "skip"
+        if self._encoding == "evt3":
+            yield from self._evt3_words(width, height, skip)
+            return
+        state = bag_codecs.new_cmp_state()
+        counters = _evt3_kernel.new_counters()
+        out = _Batch(BATCH_EVENTS + bag_codecs.CMP_MAX_EVENTS)
+        for index, stamp_ns, msg, words in self._packet_words(skip):
+            state[bag_codecs.CMP_HIGH] = state[bag_codecs.CMP_LOW] = 0
+            first = out.n
+            pos = 0
+            while pos < words.size:
+                counters[:] = _evt3_kernel.new_counters()
+                pos, n, err = bag_codecs.decode_libcaer_cmp(
+                    words, pos, state, msg.time_base // 1000, width, height, skip, out.t[out.n:],
+                    out.x[out.n:], out.y[out.n:], out.p[out.n:], counters)
+                self._account(counters, index, stamp_ns)
+                if err:
+                    raise DecodeError(f"{self._where(index, stamp_ns)}: "
+                                      f"{_describe_cmp(int(err), int(words[pos]), state, width, height)} at byte "
+                                      f"{2 * pos} of its events (packets out of order, or corrupt?)")
+                self._check_order(out.t[out.n : out.n + n], out.last_t if out.n else self._last_t, index, stamp_ns)
+                if first == out.n and n:
+                    self._stamp(int(out.t[out.n]), stamp_ns)
+                out.n += n
+                if pos < words.size:  # an output filled up: hand the batch on, continue in a fresh one
+                    yield from self._flush(out)
+                    first = out.n
+            if out.n >= BATCH_EVENTS // 2:
+                yield from self._flush(out)
+        yield from self._flush(out)
+
+    def _evt3_words(self, width: int, height: int, skip: bool) -> Iterator[tuple[Events, Triggers]]:
+        """EVT 3.0 packets as one stream, with the RAW readers' time policy (docs/formats.md): the
+        kernel's state and the look-back (``evproc.io._holdback``) carry across packets."""
+        s = self.settings
+        state = _evt3_kernel.new_state(window_us=s.reorder_window_us, max_jump_us=s.max_time_jump_us)
+        counters = _evt3_kernel.new_counters()
+        slack = _evt3_kernel.VECTOR_MAX_EVENTS
+        hold = Holdback(None, BATCH_EVENTS + slack, s.reorder_window_us, 4 * (slack + 1), BATCH_EVENTS)
+        tr_cap = BATCH_EVENTS // 16
+        for index, stamp_ns, _, words in self._packet_words(skip):
+            stamped = False
+            pos = 0
+            while pos < words.size:
+                ev_t, ev_x, ev_y, ev_p = hold.views()
+                tr_t, tr_id, tr_value = np.empty(tr_cap, T_DTYPE), np.empty(tr_cap, P_DTYPE), np.empty(tr_cap, P_DTYPE)
+                counters[:] = _evt3_kernel.new_counters()
+                state[_evt3_kernel.S_WINDOW_US] = hold.window(int(state[_evt3_kernel.S_T_EMITTED]))
+                pos, n, m, err = _evt3_kernel.decode_words(words, pos, state, width, height, skip, ev_t, ev_x, ev_y,
+                                                           ev_p, tr_t, tr_id, tr_value, counters)
+                self._account(counters, index, stamp_ns)
+                if err:
+                    what = Evt3Reader._describe(self, int(err), int(words[pos]), state, counters, width, height)
+                    raise DecodeError(f"{self._where(index, stamp_ns)}: {what} at byte {2 * pos} of its "
+                                      "events (packets out of order, or corrupt?)")
+                if n and not stamped:
+                    self._stamp(int(ev_t[0]), stamp_ns)
+                    stamped = True
+                yield from hold.release(n, Triggers(tr_t[:m], tr_id[:m], tr_value[:m]),
+                                        counters[_evt3_kernel.C_REORDERED] > 0,
+                                        int(state[_evt3_kernel.S_T_EMITTED]))
+        yield from hold.flush()
 
     def _flush(self, out: "_Batch") -> Iterator[tuple[Events, Triggers]]:
         if out.n or out.m:
@@ -243,7 +279,9 @@ class BagEventReader(EventReader):
             self.stats.skipped_words += int(counters[0])
             self._note(f"{self._where(index, stamp_ns)}: skipped {int(counters[0])} corrupt word(s), the first "
                        f"at byte {2 * int(counters[2])} of its events")
-        self.stats.skipped_events += int(counters[1])
+        self.stats.skipped_events += int(counters[_evt3_kernel.C_DROPPED_EVENTS])
+        self.stats.reordered_events += int(counters[_evt3_kernel.C_REORDERED])
+        self.stats.max_back_step_us = max(self.stats.max_back_step_us, int(counters[_evt3_kernel.C_MAX_BACK_US]))
 
     def _check_order(self, t: np.ndarray, t_before: int | None, index: int, stamp_ns: int) -> None:
         """Refuse events that go back in time (checked per message, so the error can name it)."""

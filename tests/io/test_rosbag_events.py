@@ -129,7 +129,7 @@ def test_packets_out_of_order_end_in_one_line_and_no_store(tmp_path, kind):
     ts = typestore(kind == "ros1")
     bag = write_bag(_bag_path(tmp_path, kind), kind,
                     {"/cam/events": ("event_camera_msgs/msg/EventPacket", _two_second_packets(ts, [0, 2, 1]))})
-    with pytest.raises(DecodeError, match=r"topic /cam/events message 2 .*time goes backwards") as info:
+    with pytest.raises(DecodeError, match=r"topic /cam/events message 2 .*time jumps \d+ us back") as info:
         ingest([bag], tmp_path / "s.zarr", progress=False)
     assert "\n" not in str(info.value)
     assert not (tmp_path / "s.zarr").exists() and not list(tmp_path.glob(".s.zarr*"))
