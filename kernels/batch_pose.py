@@ -1,0 +1,279 @@
+"""Batch trajectory estimation: one body pose per output window, all windows at once.
+
+Solves the robust nonlinear least-squares problem (a factor graph on a chain)
+
+    min_x  sum_(k, j) rho(|r_kj|^2) + sum_k |e_k|^2 + sum_k |a_k|^2
+
+over the states x_k = (t_k, R_k, v_k, w_k) of the N windows: body position t (m) and rotation R
+in the camera frame (p_cam = R p_body + t), their rates v (m/s) and w (rad/s, camera frame).
+
+- r_kj = (project(R_k p_j + t_k) - uv_kj) / sigma_kj: LED j's identified centroid (px) through the
+  camera model (any lens of ``evproc.kernels.camera``), whitened by its pixel noise. rho is the
+  Huber or Cauchy loss (iteratively reweighted, Triggs et al. 2000, Sec. 3.3).
+- e_k: the white-noise-on-acceleration ("constant velocity") prior between windows k and k+1,
+  the exactly sparse Gaussian-process prior of Barfoot, Tong & Sarkka (RSS 2014, eq. 11, 14):
+  per axis e = Q^-1/2 [p_(k+1) - p_k - dt v_k; v_(k+1) - v_k], Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]],
+  with p the position and, for attitude, p_(k+1) - p_k replaced by log(R_(k+1) R_k^T) (so(3)).
+- a_k: a weak prior of every state on its initial value (sigmas ``anchor_*``) that keeps stretches
+  without any LED well posed; it is orders of magnitude weaker than the measurements.
+
+Each factor touches one window or two neighbours, so the Gauss-Newton information matrix is
+block tridiagonal (12 x 12 blocks) and each Levenberg-Marquardt step is one block-Thomas solve
+(``evproc.kernels.banded``): cost linear in N. Rotations are perturbed on the left, R <- exp(d) R;
+Jacobians are forward-mode derivatives of the residuals at d = 0. Static shapes: N windows and L
+LEDs are padded and masked by the caller (a masked measurement contributes nothing).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from evproc.kernels import banded, so3
+from evproc.kernels.camera import Camera, project
+
+STATE_DIM = 12
+"""Tangent dimension of one window's state: (dt 3, dphi 3, dv 3, dw 3)."""
+
+
+@dataclass(frozen=True)
+class BatchSettings:
+    """Static settings of the solver (one compiled program per value)."""
+
+    loss: Literal["huber", "cauchy", "l2"] = "cauchy"
+    """Robust loss on the whitened pixel residual norm."""
+    loss_scale: float = 3.0
+    """Whitened residual norm where the loss leaves the quadratic, 1 (sigmas)."""
+    accel_psd: float = 4.0
+    """White linear-acceleration power spectral density of the prior, m^2/s^3."""
+    angular_accel_psd: float = 20.0
+    """White angular-acceleration power spectral density of the prior, rad^2/s^3."""
+    anchor_m: float = 100.0
+    """Weak prior of each position on its initial value, m."""
+    anchor_rad: float = 3.0
+    """Weak prior of each attitude on its initial value, rad."""
+    anchor_mps: float = 100.0
+    """Weak prior of each velocity on its initial value, m/s."""
+    anchor_radps: float = 100.0
+    """Weak prior of each angular rate on its initial value, rad/s."""
+    max_iterations: int = 30
+    """Levenberg-Marquardt iterations at most, iterations."""
+    rel_tol: float = 1e-10
+    """Stop when an accepted step lowers the cost by less than this fraction, 1."""
+    initial_damping: float = 1e-4
+    """Initial Marquardt damping (multiplies the diagonal of the information), 1."""
+
+
+class State(NamedTuple):
+    """States of N windows: t (N, 3) m, R (N, 3, 3), v (N, 3) m/s, w (N, 3) rad/s (camera frame)."""
+
+    t: Array
+    R: Array
+    v: Array
+    w: Array
+
+
+class Problem(NamedTuple):
+    """Measurements and timing of N windows with at most L LEDs each (padded, masked)."""
+
+    uv: Array
+    """(N, L, 2) identified LED centroids, px."""
+    sigma_px: Array
+    """(N, L) centroid standard deviation, px."""
+    mask: Array
+    """(N, L) bool: the measurement exists."""
+    points_m: Array
+    """(L, 3) LED positions in the body frame, m (column j of uv is LED j)."""
+    dt_s: Array
+    """(N - 1,) time from window k to k + 1, s."""
+
+
+class Solution(NamedTuple):
+    state: State
+    cost: Array
+    """Final robust cost, 1."""
+    iterations: Array
+    """LM iterations run."""
+    cov: Array
+    """(N, 12, 12) marginal covariance of each window's tangent (dt, dphi, dv, dw), at the solution."""
+    residual_px: Array
+    """(N, L, 2) reprojection residual at the solution, px (0 where masked)."""
+
+
+def retract(x: State, d: Array) -> State:
+    """x (+) d for tangent steps d (N, 12)."""
+    return State(x.t + d[:, 0:3], so3.exp(d[:, 3:6]) @ x.R, x.v + d[:, 6:9], x.w + d[:, 9:12])
+
+
+def _rho(s: Array, settings: BatchSettings) -> tuple[Array, Array]:
+    """(loss rho(s), IRLS weight rho'(s)) of squared whitened norms s."""
+    c2 = settings.loss_scale**2
+    if settings.loss == "cauchy":
+        return c2 * jnp.log1p(s / c2), 1.0 / (1.0 + s / c2)
+    if settings.loss == "huber":
+        r = jnp.sqrt(s)
+        c = settings.loss_scale
+        inner = r <= c
+        return jnp.where(inner, s, 2 * c * r - c2), jnp.where(inner, 1.0, c / jnp.maximum(r, c))
+    return s, jnp.ones_like(s)
+
+
+def _left_jacobian_inv(phi: Array) -> Array:
+    """J_l^-1 (*, 3, 3) of so(3) (Barfoot, State Estimation for Robotics, eq. 7.87): d log(exp(d) X) / dd."""
+    th2 = jnp.sum(phi * phi, axis=-1)[..., None, None]
+    small = th2 < 1e-8
+    th = jnp.sqrt(jnp.where(small, 1.0, th2))
+    # 1/th^2 - (1 + cos th) / (2 th sin th), its series 1/12 + th^2/720 below 1e-4 rad.
+    c = jnp.where(small, 1 / 12 + th2 / 720, 1 / (th * th) - (1 + jnp.cos(th)) / (2 * th * jnp.sin(th)))
+    K = so3.hat(phi)
+    return jnp.eye(3, dtype=phi.dtype) - 0.5 * K + c * (K @ K)
+
+
+def _meas(camera: Camera, t, R, uv_obs, sigma, mask, points_m):
+    """Whitened residuals (L, 2) of one window and their Jacobian (L, 2, 6) on (dt, dphi).
+
+    The model's validity flag is not used: dropping a residual where a pose pushes an LED out of
+    the lens's domain would reward such poses; the formula stays finite there and penalises them.
+    """
+    p_rot = points_m @ R.T
+    p = p_rot + t
+    uv, _ = project(camera, p)
+    J_p = jax.vmap(jax.jacfwd(lambda q: project(camera, q)[0]))(p)  # (L, 2, 3)
+    # Left perturbation: exp(dphi) R p_j + t + dt ~ R p_j + t + dt - hat(R p_j) dphi.
+    J = jnp.concatenate([J_p, -J_p @ so3.hat(p_rot)], axis=-1)
+    w = jnp.where(mask, 1.0 / sigma, 0.0)[:, None]
+    return w * (uv - uv_obs), w[..., None] * J
+
+
+def _prior(xa: tuple, xb: tuple, dt, Linv):
+    """Whitened constant-velocity residual (12,) between windows a, b and its Jacobians (12, 12) x 2."""
+    ta, Ra, va, wa = xa
+    tb, Rb, vb, wb = xb
+    X = Rb @ Ra.T
+    phi = so3.log(X)
+    e_t = jnp.stack([tb - ta - dt * va, vb - va])  # (2, 3): per axis (position, velocity) pair
+    e_r = jnp.stack([phi - dt * wa, wb - wa])
+    e = jnp.concatenate([(Linv[0] @ e_t).reshape(-1), (Linv[1] @ e_r).reshape(-1)])
+    # Unwhitened Jacobians: rows (pos 3, vel 3, rot 3, rate 3), columns (dt, dphi, dv, dw).
+    I3, Z = jnp.eye(3, dtype=dt.dtype), jnp.zeros((3, 3), dt.dtype)
+    Jl = _left_jacobian_inv(phi)
+    Ja = jnp.block([[-I3, Z, -dt * I3, Z], [Z, Z, -I3, Z], [Z, -Jl @ X, Z, -dt * I3], [Z, Z, Z, -I3]])
+    Jb = jnp.block([[I3, Z, Z, Z], [Z, Z, I3, Z], [Z, Jl, Z, Z], [Z, Z, Z, I3]])
+    # Whitening mixes each axis's (position, velocity) rows: W = blockdiag(Linv_t (x) I3, Linv_r (x) I3).
+    W = jnp.block([[jnp.kron(Linv[0], I3), jnp.zeros((6, 6), dt.dtype)],
+                   [jnp.zeros((6, 6), dt.dtype), jnp.kron(Linv[1], I3)]])
+    return e, W @ Ja, W @ Jb
+
+
+def _q_inv_sqrt(dt, psd):
+    """(2, 2) L^-1 with Q = L L^T, Q = psd [[dt^3/3, dt^2/2], [dt^2/2, dt]] (Barfoot et al. 2014, eq. 14)."""
+    Q = psd * jnp.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    return jnp.linalg.inv(jnp.linalg.cholesky(Q))
+
+
+def _anchor(x: State, x0: State, settings: BatchSettings) -> tuple[Array, Array]:
+    """Weak priors on the initial values: residuals (N, 12) and diagonal-block Jacobians (N, 12, 12)."""
+    s = settings
+    phi = so3.log(x.R @ jnp.swapaxes(x0.R, -1, -2))
+    a = jnp.concatenate([(x.t - x0.t) / s.anchor_m, phi / s.anchor_rad, (x.v - x0.v) / s.anchor_mps,
+                         (x.w - x0.w) / s.anchor_radps], axis=-1)
+    n, dtype = x.t.shape[0], x.t.dtype
+    J = jnp.zeros((n, STATE_DIM, STATE_DIM), dtype)
+    J = J.at[:, 0:3, 0:3].set(jnp.eye(3, dtype=dtype) / s.anchor_m)
+    J = J.at[:, 3:6, 3:6].set(_left_jacobian_inv(phi) / s.anchor_rad)
+    J = J.at[:, 6:9, 6:9].set(jnp.eye(3, dtype=dtype) / s.anchor_mps)
+    J = J.at[:, 9:12, 9:12].set(jnp.eye(3, dtype=dtype) / s.anchor_radps)
+    return a, J
+
+
+def _factors(camera, x: State, x0: State, prob: Problem, Linv, settings: BatchSettings):
+    r, Jm = jax.vmap(lambda t, R, uv, sg, m: _meas(camera, t, R, uv, sg, m, prob.points_m))(
+        x.t, x.R, prob.uv, prob.sigma_px, prob.mask)
+    e, Ja, Jb = jax.vmap(_prior)((x.t[:-1], x.R[:-1], x.v[:-1], x.w[:-1]), (x.t[1:], x.R[1:], x.v[1:], x.w[1:]),
+                                 prob.dt_s, Linv)
+    a, Jan = _anchor(x, x0, settings)
+    return (r, Jm), (e, Ja, Jb), (a, Jan)
+
+
+def _linearize(camera, x: State, x0: State, prob: Problem, Linv, settings: BatchSettings):
+    """Cost and block-tridiagonal normal equations at x: (cost, D (N, 12, 12), U (N-1, 12, 12), g (N, 12)).
+
+    g = -J^T W r (the Gauss-Newton right-hand side); W the robust IRLS weights.
+    """
+    (r, Jm), (e, Ja, Jb), (a, Jan) = _factors(camera, x, x0, prob, Linv, settings)
+    rho, w = _rho(jnp.sum(r * r, axis=-1), settings)
+    cost = jnp.sum(rho) + jnp.sum(e * e) + jnp.sum(a * a)
+    D = jnp.einsum("nl,nlai,nlaj->nij", w, Jm, Jm)
+    D = jnp.pad(D, ((0, 0), (0, 6), (0, 6)))
+    g = jnp.pad(-jnp.einsum("nl,nlai,nla->ni", w, Jm, r), ((0, 0), (0, 6)))
+    D = D.at[:-1].add(jnp.einsum("nki,nkj->nij", Ja, Ja)).at[1:].add(jnp.einsum("nki,nkj->nij", Jb, Jb))
+    U = jnp.einsum("nki,nkj->nij", Ja, Jb)
+    g = g.at[:-1].add(-jnp.einsum("nki,nk->ni", Ja, e)).at[1:].add(-jnp.einsum("nki,nk->ni", Jb, e))
+    D = D + jnp.einsum("nki,nkj->nij", Jan, Jan)
+    g = g - jnp.einsum("nki,nk->ni", Jan, a)
+    return cost, D, U, g
+
+
+def _prior_whiteners(prob: Problem, settings: BatchSettings) -> Array:
+    """(N-1, 2, 2, 2): [translation, rotation] Q^-1/2 per interval."""
+    lt = jax.vmap(lambda dt: _q_inv_sqrt(dt, settings.accel_psd))(prob.dt_s)
+    lr = jax.vmap(lambda dt: _q_inv_sqrt(dt, settings.angular_accel_psd))(prob.dt_s)
+    return jnp.stack([lt, lr], axis=1)
+
+
+@partial(jax.jit, static_argnames=("settings",))
+def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSettings) -> Solution:
+    """Levenberg-Marquardt from x0 over all windows; see the module docstring.
+
+    Shapes: x0 as :class:`State` with N >= 2 windows, ``prob`` as :class:`Problem`. float64 advised
+    (the information spans 1e-4 to 1e10). The returned covariance is the inverse of the (robustly
+    weighted) Gauss-Newton information, without damping, at the last point linearised (the solution,
+    or its predecessor when the last step changed the cost by less than ``rel_tol``).
+    """
+    Linv = _prior_whiteners(prob, settings)
+    cost0, D0, U0, g0 = _linearize(camera, x0, x0, prob, Linv, settings)
+
+    def body(carry):
+        # One linearisation per iteration, at the candidate: it gives the candidate's cost and, if
+        # the step is accepted, the next normal equations (one traced copy of the factors).
+        x, cost, D, U, g, lam, it, done = carry
+        diag = jnp.diagonal(D, axis1=1, axis2=2)
+        step = banded.solve(D + jax.vmap(jnp.diag)(lam * (diag + 1e-12)), U, g)
+        xn = retract(x, step)
+        cost_n, Dn, Un, gn = _linearize(camera, xn, x0, prob, Linv, settings)
+        better = jnp.isfinite(cost_n) & (cost_n < cost)
+        small = better & (cost - cost_n <= settings.rel_tol * cost)
+        pick = lambda a, b: jax.tree.map(lambda u, v: jnp.where(better, u, v), a, b)  # noqa: E731
+        x, cost, D, U, g = pick((xn, cost_n, Dn, Un, gn), (x, cost, D, U, g))
+        lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
+        return x, cost, D, U, g, lam, it + 1, small | (lam > 1e8)
+
+    def cond(carry):
+        return (carry[6] < settings.max_iterations) & ~carry[7]
+
+    lam0 = jnp.asarray(settings.initial_damping, x0.t.dtype)
+    init = (x0, cost0, D0, U0, g0, lam0, jnp.asarray(0), jnp.asarray(False))
+    x, cost, D, U, _, _, it, _ = jax.lax.while_loop(cond, body, init)
+    cov = banded.diag_inverse(D, U)
+    uv, _ = project(camera, jnp.einsum("nij,lj->nli", x.R, prob.points_m) + x.t[:, None, :])
+    res = jnp.where(prob.mask[..., None], uv - prob.uv, 0.0)
+    return Solution(x, cost, it, cov, res)
+
+
+def dense_normal_equations(camera: Camera, x: State, x0: State, prob: Problem, settings: BatchSettings):
+    """(H (12N, 12N), g (12N,)) assembled densely from the same blocks, for checks and small problems."""
+    _, D, U, g = _linearize(camera, x, x0, prob, _prior_whiteners(prob, settings), settings)
+    n = D.shape[0]
+    H = jnp.zeros((n * STATE_DIM, n * STATE_DIM), D.dtype)
+    for k in range(n):
+        s = slice(k * STATE_DIM, (k + 1) * STATE_DIM)
+        H = H.at[s, s].set(D[k])
+        if k + 1 < n:
+            s2 = slice((k + 1) * STATE_DIM, (k + 2) * STATE_DIM)
+            H = H.at[s, s2].set(U[k]).at[s2, s].set(U[k].T)
+    return H, g.reshape(-1)

@@ -1,0 +1,164 @@
+"""Batch pose estimation kernels against independent references: a dense numpy solve/inverse of the
+block-tridiagonal system, and scipy.optimize.least_squares on the same objective written in numpy
+(scipy's rotations, its own pinhole projection) on small problems."""
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from evproc.kernels import banded
+from evproc.kernels.batch_pose import BatchSettings, Problem, State, dense_normal_equations, solve_batch
+from evproc.kernels.camera import Camera
+
+POINTS = np.array([[0.18, 0.18, -0.02], [0.18, -0.18, -0.02], [-0.18, -0.18, -0.02], [-0.18, 0.18, -0.02]])
+
+
+def _random_tridiag(rng, n, b):
+    """A random SPD block-tridiagonal matrix as blocks and dense."""
+    A = rng.normal(size=(n * b, n * b))
+    for i in range(n * b):
+        for j in range(n * b):
+            if abs(i // b - j // b) > 1:
+                A[i, j] = 0.0
+    S = 0.5 * (A + A.T)
+    H = S + (np.abs(S).sum(axis=1).max() + 1.0) * np.eye(n * b)  # diagonally dominant: SPD (Gershgorin)
+    D = np.stack([H[k * b:(k + 1) * b, k * b:(k + 1) * b] for k in range(n)])
+    U = np.stack([H[k * b:(k + 1) * b, (k + 1) * b:(k + 2) * b] for k in range(n - 1)])
+    return D, U, H
+
+
+@pytest.mark.parametrize("n,b", [(2, 3), (7, 12), (30, 4)])
+def test_banded_solve_and_inverse_match_dense(rng, n, b):
+    D, U, H = _random_tridiag(rng, n, b)
+    g = rng.normal(size=(n, b))
+    x = np.asarray(banded.solve(D, U, g))
+    np.testing.assert_allclose(x.reshape(-1), np.linalg.solve(H, g.reshape(-1)), rtol=1e-9, atol=1e-11)
+    C = np.asarray(banded.diag_inverse(D, U))
+    Hinv = np.linalg.inv(H)
+    for k in range(n):
+        np.testing.assert_allclose(C[k], Hinv[k * b:(k + 1) * b, k * b:(k + 1) * b], rtol=1e-9, atol=1e-12)
+
+
+def test_banded_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="U must be"):
+        banded.solve(np.zeros((3, 2, 2)), np.zeros((3, 2, 2)), np.zeros((3, 2)))
+
+
+def _flight(rng, n, dt=0.02):
+    """A smooth random flight 4-8 m in front of the camera and noisy LED pixels of a pinhole camera."""
+    tt = np.arange(n) * dt
+    c = np.array([0.3, -0.2, 6.0]) + rng.normal(scale=0.2, size=3)
+    t = c + np.stack([0.8 * np.sin(1.3 * tt), 0.3 * np.cos(0.9 * tt), 1.0 * np.sin(0.7 * tt)], axis=1)
+    base = Rotation.from_euler("xyz", [-100, 5, 30], degrees=True)
+    R = (Rotation.from_rotvec(np.stack([0.1 * tt, 0.6 * tt, 0.05 * tt], axis=1)) * base).as_matrix()
+    f, w, h = 900.0, 1280, 720
+    cam = Camera("pinhole-radtan", w, h, np.array([f, f, (w - 1) / 2, (h - 1) / 2, 0, 0, 0, 0, 0.0]))
+    p_cam = np.einsum("nij,lj->nli", R, POINTS) + t[:, None, :]
+    uv = f * p_cam[..., :2] / p_cam[..., 2:] + np.array([(w - 1) / 2, (h - 1) / 2])
+    sigma = rng.uniform(0.3, 1.0, size=(n, len(POINTS)))
+    uv_obs = uv + sigma[..., None] * rng.normal(size=uv.shape)
+    mask = rng.random((n, len(POINTS))) < 0.6
+    mask[n // 3: n // 3 + 4] = False  # a stretch without any LED
+    prob = Problem(uv=uv_obs, sigma_px=sigma, mask=mask, points_m=POINTS, dt_s=np.full(n - 1, dt))
+    return cam, t, R, prob, f
+
+
+def _perturbed_init(rng, t, R, dt):
+    n = len(t)
+    t0 = t + rng.normal(scale=0.05, size=t.shape)
+    R0 = Rotation.from_rotvec(rng.normal(scale=0.03, size=(n, 3))).as_matrix() @ R
+    v0 = np.gradient(t0, dt, axis=0)
+    return State(t0, R0, v0, np.zeros((n, 3)))
+
+
+def _numpy_residuals(z, x0: State, prob: Problem, f, cx, cy, s: BatchSettings, robust: bool):
+    """The objective, written independently: z = per window (t 3, rotvec 3, v 3, w 3) absolute."""
+    n = len(x0.t)
+    z = z.reshape(n, 12)
+    t, rv, v, w = z[:, :3], z[:, 3:6], z[:, 6:9], z[:, 9:]
+    R = Rotation.from_rotvec(rv)
+    p = np.einsum("nij,lj->nli", R.as_matrix(), prob.points_m) + t[:, None]
+    uv = np.stack([f * p[..., 0] / p[..., 2] + cx, f * p[..., 1] / p[..., 2] + cy], axis=-1)
+    r = (uv - prob.uv) / prob.sigma_px[..., None]
+    r = np.where(prob.mask[..., None], r, 0.0)
+    if robust:  # Cauchy on each LED's squared norm: scale the 2-vector so its squared norm is rho
+        sq = np.sum(r * r, axis=-1)
+        c2 = s.loss_scale**2
+        ratio = np.where(sq > 0, c2 * np.log1p(sq / c2) / np.where(sq > 0, sq, 1.0), 1.0)
+        r = r * np.sqrt(ratio)[..., None]
+    out = [r.reshape(-1)]
+    dt = prob.dt_s[:, None, None]
+    for psd, dp, (va, vb) in ((s.accel_psd, t[1:] - t[:-1], (v[:-1], v[1:])),
+                              (s.angular_accel_psd, (R[1:] * R[:-1].inv()).as_rotvec(), (w[:-1], w[1:]))):
+        Q = psd * np.concatenate([np.concatenate([dt**3 / 3, dt**2 / 2], 2), np.concatenate([dt**2 / 2, dt], 2)], 1)
+        Li = np.linalg.inv(np.linalg.cholesky(Q))  # (N-1, 2, 2)
+        e = np.stack([dp - prob.dt_s[:, None] * va, vb - va], axis=1)  # (N-1, 2, 3)
+        out.append(np.einsum("nij,njk->nik", Li, e).reshape(-1))
+    R0 = Rotation.from_matrix(x0.R)
+    out += [((t - x0.t) / s.anchor_m).reshape(-1), ((R * R0.inv()).as_rotvec() / s.anchor_rad).reshape(-1),
+            ((v - x0.v) / s.anchor_mps).reshape(-1), ((w - x0.w) / s.anchor_radps).reshape(-1)]
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("loss", ["l2", "cauchy"])
+def test_batch_solution_matches_scipy_least_squares(rng, loss):
+    n = 10
+    cam, t, R, prob, f = _flight(rng, n)
+    x0 = _perturbed_init(rng, t, R, 0.02)
+    s = BatchSettings(loss=loss)
+    sol = solve_batch(cam, x0, prob, s)
+    z0 = np.concatenate([x0.t, Rotation.from_matrix(x0.R).as_rotvec(), x0.v, x0.w], axis=1).reshape(-1)
+    cx, cy = (cam.width - 1) / 2, (cam.height - 1) / 2
+    ref = least_squares(_numpy_residuals, z0, args=(x0, prob, f, cx, cy, s, loss != "l2"), method="trf",
+                        xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=400)
+    zr = ref.x.reshape(n, 12)
+    np.testing.assert_allclose(np.asarray(sol.state.t), zr[:, :3], atol=1e-6)
+    ang = (Rotation.from_matrix(np.asarray(sol.state.R)) * Rotation.from_rotvec(zr[:, 3:6]).inv()).magnitude()
+    assert ang.max() < 1e-6
+    np.testing.assert_allclose(np.asarray(sol.state.v), zr[:, 6:9], atol=1e-5)
+    # Same minimum: our cost is scipy's 2 * cost.
+    assert abs(float(sol.cost) - 2 * ref.cost) <= 1e-8 * max(1.0, 2 * ref.cost)
+
+
+def test_covariance_is_the_dense_inverse_and_steps_match_dense_solve(rng):
+    n = 10
+    cam, t, R, prob, f = _flight(rng, n)
+    x0 = _perturbed_init(rng, t, R, 0.02)
+    s = BatchSettings(loss="l2")
+    H, g = dense_normal_equations(cam, x0, x0, prob, s)
+    H, g = np.asarray(H), np.asarray(g)
+    from evproc.kernels.batch_pose import _linearize, _prior_whiteners
+
+    _, D, U, gb = _linearize(cam, x0, x0, prob, _prior_whiteners(prob, s), s)
+    step = np.asarray(banded.solve(D, U, gb)).reshape(-1)
+    np.testing.assert_allclose(step, np.linalg.solve(H, g), rtol=1e-7, atol=1e-10)
+    sol = solve_batch(cam, x0, prob, s)
+    Hs, _ = dense_normal_equations(cam, sol.state, x0, prob, s)
+    Hinv = np.linalg.inv(np.asarray(Hs))
+    cov = np.asarray(sol.cov)
+    for k in range(n):
+        np.testing.assert_allclose(cov[k], Hinv[12 * k:12 * k + 12, 12 * k:12 * k + 12], rtol=1e-6, atol=1e-14)
+    # Independent of our Jacobians: scipy's finite-difference Jacobian of the numpy objective at its
+    # minimum. Positions are coordinates of both parametrisations, so their marginals must agree.
+    z0 = np.concatenate([x0.t, Rotation.from_matrix(x0.R).as_rotvec(), x0.v, x0.w], axis=1).reshape(-1)
+    cx, cy = (cam.width - 1) / 2, (cam.height - 1) / 2
+    ref = least_squares(_numpy_residuals, z0, args=(x0, prob, f, cx, cy, s, False), xtol=1e-14, ftol=1e-14,
+                        gtol=1e-14, max_nfev=200)
+    Cref = np.linalg.inv(ref.jac.T @ ref.jac)
+    for k in range(n):
+        np.testing.assert_allclose(cov[k][:3, :3], Cref[12 * k:12 * k + 3, 12 * k:12 * k + 3], rtol=2e-3)
+
+
+def test_robust_loss_rejects_an_outlier_the_l2_solution_follows(rng):
+    n = 10  # the shape of the tests above: their compiled programs are reused
+    cam, t, R, prob, f = _flight(rng, n)
+    mask = prob.mask.copy()
+    mask[6] = True
+    uv = prob.uv.copy()
+    uv[6, 0] += 60.0  # one wrong centroid (e.g. a reflection taking an LED's identity)
+    prob = prob._replace(uv=uv, mask=mask)
+    x0 = _perturbed_init(rng, t, R, 0.02)
+    err = {loss: np.linalg.norm(np.asarray(solve_batch(cam, x0, prob, BatchSettings(loss=loss)).state.t[6]) - t[6])
+           for loss in ("l2", "cauchy", "huber")}
+    assert err["cauchy"] < 0.5 * err["l2"] and err["huber"] < err["l2"], err
