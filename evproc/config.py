@@ -33,6 +33,7 @@ from typing import Any, Literal
 from evproc.cluster.partition import PartitionSettings
 from evproc.cluster.schedule import ScheduleSettings
 from evproc.errors import ConfigError
+from evproc.pipelines.batch import BatchEstimatorSettings
 from evproc.pipelines.settings import ConstellationSettings, RingSettings, StereoSettings
 from evproc.pipelines.temporal import TemporalSettings
 from evproc.yamlsafe import load_yaml
@@ -87,7 +88,12 @@ class RunConfig:
     stereo: StereoSettings = field(default_factory=StereoSettings)
     """Stereo pipeline parameters."""
     temporal: TemporalSettings = field(default_factory=TemporalSettings)
-    """Gating and smoothing."""
+    """Gating and smoothing (estimator 'window')."""
+    estimator: Literal["window", "batch"] = "window"
+    """Constellation poses: each window on its own (P3P/PnP, then ``temporal``) or all windows at once
+    (robust batch estimation with a motion prior: a pose also in 2-, 1- and 0-LED windows)."""
+    batch: BatchEstimatorSettings = field(default_factory=BatchEstimatorSettings)
+    """Batch estimator parameters."""
     partition: PartitionSettings = field(default_factory=PartitionSettings)
     """Chunking."""
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
@@ -103,6 +109,8 @@ class RunConfig:
             raise ConfigError(f"config: pipeline {self.pipeline!r} needs 'recording'")
         if self.pipeline in ("ring", "constellation") and self.marker is None:
             raise ConfigError(f"config: pipeline {self.pipeline!r} needs 'marker'")
+        if self.estimator == "batch" and self.pipeline != "constellation":
+            raise ConfigError(f"config: estimator 'batch' needs pipeline 'constellation', not {self.pipeline!r}")
         if self.t_start_s is not None and self.t_end_s is not None and self.t_end_s <= self.t_start_s:
             raise ConfigError(f"config: t_end_s {self.t_end_s} must be after t_start_s {self.t_start_s}")
 

@@ -30,6 +30,8 @@ RUN_JSON = "run.json"
 PARQUET_COLUMNS = ("t_us", "window_t0_us", "window_t1_us", "x_m", "y_m", "z_m", "distance_m", "qx", "qy",
                    "qz", "qw", "roll_rad", "pitch_rad", "n_leds", "leds_used", "residual_px", "flags")
 """poses.parquet columns in contract order."""
+SIGMA_COLUMNS = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_distance_m")
+"""poses.parquet's 1-sigma position uncertainty columns, after the contract ones (NaN if not estimated)."""
 DETECTIONS_FORMAT = "evproc-detections/1"
 
 
@@ -48,7 +50,10 @@ def check_output_dir(out: Path, *, overwrite: bool) -> None:
 
 def write_poses_parquet(path: Path, poses: dict[str, np.ndarray]) -> None:
     """poses.parquet with the contract columns and dtypes (sorted by t_us by the caller)."""
-    table = pa.table({name: pa.array(poses[name]) for name in PARQUET_COLUMNS})
+    n = len(poses["t_us"])
+    columns = {name: poses[name] for name in PARQUET_COLUMNS}
+    columns.update({name: poses.get(name, np.full(n, np.nan)) for name in SIGMA_COLUMNS})
+    table = pa.table({name: pa.array(np.asarray(v)) for name, v in columns.items()})
     buf = pa.BufferOutputStream()
     pq.write_table(table, buf, compression="zstd", write_statistics=True, store_schema=False)
     atomic_write_bytes(path, buf.getvalue().to_pybytes())

@@ -227,7 +227,13 @@ def run(*, config: RunConfig, log: Callable[[str], None] | None = None) -> RunRe
     sched = run_chunks(task, chunks, out_dir=out, job_key=key, settings=config.schedule, log=say)
     poses, blobs = split_table(merge_tables(sched.paths))
     n_windows = int(poses["t_us"].size)
-    poses = _postprocess(poses, config)
+    if config.estimator == "batch" and config.pipeline == "constellation":
+        from evproc.estimate import estimate_batch
+
+        poses = estimate_batch(poses, blobs, model=task.kwargs["model"], step_us=step_us, settings=config.batch,
+                               schedule=config.schedule)
+    else:
+        poses = _postprocess(poses, config)
     order = np.lexsort((blobs["x_px"], blobs["y_px"], blobs["cam"], blobs["t_us"]))
     blobs = {k: v[order] for k, v in blobs.items()}
     files = [out / out_files.POSES_PARQUET]

@@ -49,10 +49,6 @@ class BatchSettings:
     """Robust loss on the whitened pixel residual norm."""
     loss_scale: float = 3.0
     """Whitened residual norm where the loss leaves the quadratic, 1 (sigmas)."""
-    accel_psd: float = 4.0
-    """White linear-acceleration power spectral density of the prior, m^2/s^3."""
-    angular_accel_psd: float = 20.0
-    """White angular-acceleration power spectral density of the prior, rad^2/s^3."""
     anchor_m: float = 100.0
     """Weak prior of each position on its initial value, m."""
     anchor_rad: float = 3.0
@@ -91,6 +87,10 @@ class Problem(NamedTuple):
     """(L, 3) LED positions in the body frame, m (column j of uv is LED j)."""
     dt_s: Array
     """(N - 1,) time from window k to k + 1, s."""
+    accel_psd: Array
+    """() white linear-acceleration power spectral density of the prior, m^2/s^3."""
+    angular_accel_psd: Array
+    """() white angular-acceleration power spectral density of the prior, rad^2/s^3."""
 
 
 class Solution(NamedTuple):
@@ -103,6 +103,15 @@ class Solution(NamedTuple):
     """(N, 12, 12) marginal covariance of each window's tangent (dt, dphi, dv, dw), at the solution."""
     residual_px: Array
     """(N, L, 2) reprojection residual at the solution, px (0 where masked)."""
+    chi2_meas: Array
+    """Robustly weighted squared whitened pixel residuals, summed, 1."""
+    redundancy_meas: Array
+    """Measurement rows less the parameters they determine (tr of their share of H C), 1."""
+    chi2_prior: Array
+    """Squared whitened motion-prior residuals, summed, 1."""
+    redundancy_prior: Array
+    """Motion-prior rows less the parameters they determine, 1. chi2 / redundancy of a group is its
+    variance factor (Foerstner 1979): 1 when the group's noise model is right."""
 
 
 def retract(x: State, d: Array) -> State:
@@ -221,8 +230,8 @@ def _linearize(camera, x: State, x0: State, prob: Problem, Linv, settings: Batch
 
 def _prior_whiteners(prob: Problem, settings: BatchSettings) -> Array:
     """(N-1, 2, 2, 2): [translation, rotation] Q^-1/2 per interval."""
-    lt = jax.vmap(lambda dt: _q_inv_sqrt(dt, settings.accel_psd))(prob.dt_s)
-    lr = jax.vmap(lambda dt: _q_inv_sqrt(dt, settings.angular_accel_psd))(prob.dt_s)
+    lt = jax.vmap(lambda dt: _q_inv_sqrt(dt, prob.accel_psd))(prob.dt_s)
+    lr = jax.vmap(lambda dt: _q_inv_sqrt(dt, prob.angular_accel_psd))(prob.dt_s)
     return jnp.stack([lt, lr], axis=1)
 
 
@@ -262,7 +271,17 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
     cov = banded.diag_inverse(D, U)
     uv, _ = project(camera, jnp.einsum("nij,lj->nli", x.R, prob.points_m) + x.t[:, None, :])
     res = jnp.where(prob.mask[..., None], uv - prob.uv, 0.0)
-    return Solution(x, cost, it, cov, res)
+    # Variance components: tr(H C) = 12 N splits into the groups' shares; measurements and anchors
+    # touch one window each, so their shares need only the diagonal blocks of C.
+    (r, Jm), (e, _, _), (a, Jan) = _factors(camera, x, x0, prob, Linv, settings)
+    _, w = _rho(jnp.sum(r * r, axis=-1), settings)
+    Hm = jnp.einsum("nl,nlai,nlaj->nij", w, Jm, Jm)
+    share_m = jnp.einsum("nij,nji->", Hm, cov[:, :6, :6])
+    share_a = jnp.einsum("nki,nkj,nji->", Jan, Jan, cov)
+    n_par = cov.shape[0] * STATE_DIM
+    red_m = 2 * jnp.sum(prob.mask) - share_m
+    red_p = e.size - (n_par - share_m - share_a)
+    return Solution(x, cost, it, cov, res, jnp.sum(w * jnp.sum(r * r, axis=-1)), red_m, jnp.sum(e * e), red_p)
 
 
 def dense_normal_equations(camera: Camera, x: State, x0: State, prob: Problem, settings: BatchSettings):

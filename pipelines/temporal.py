@@ -22,6 +22,10 @@ FLAG_AMBIGUOUS = np.uint32(4)
 """Bit 2: the pose solver had several near-equal solutions."""
 FLAG_OVERFLOW = np.uint32(8)
 """Bit 3: the window exceeded a detection capacity (active pixels or blobs); some were not analysed."""
+FLAG_PRIOR_DOMINATED = np.uint32(16)
+"""Bit 4 (batch estimator): fewer than 2 LEDs in the window; the motion prior carries the pose."""
+FLAG_PREDICTED = np.uint32(32)
+"""Bit 5 (batch estimator): no LED in the window; the pose is the motion prior's prediction."""
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-pose", type=Path, help="camera_pose.yaml (gravity prior of the ring pipeline)")
     parser.add_argument("-o", "--output", type=Path, help="output folder")
     parser.add_argument("--pipeline", choices=["ring", "constellation", "stereo"], help="pipeline to run")
+    parser.add_argument("--estimator", choices=["window", "batch"],
+                        help="poses per window (window) or estimated over the whole flight (batch; constellation)")
     parser.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://host:8786")
     parser.add_argument("--workers", type=int, help="local worker processes (0: run in this process)")
     parser.add_argument("--chunk-s", type=float, help="chunk length, s (default: from the event rate)")
@@ -36,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _flags_to_dict(args: argparse.Namespace) -> dict:
     data: dict = {}
-    for key in ("recording", "camera", "camera_name", "marker", "camera_pose", "output", "pipeline"):
+    for key in ("recording", "camera", "camera_name", "marker", "camera_pose", "output", "pipeline", "estimator"):
         value = getattr(args, key)
         if value is not None:
             data[key] = str(value) if isinstance(value, Path) else value

@@ -60,7 +60,8 @@ def _flight(rng, n, dt=0.02):
     uv_obs = uv + sigma[..., None] * rng.normal(size=uv.shape)
     mask = rng.random((n, len(POINTS))) < 0.6
     mask[n // 3: n // 3 + 4] = False  # a stretch without any LED
-    prob = Problem(uv=uv_obs, sigma_px=sigma, mask=mask, points_m=POINTS, dt_s=np.full(n - 1, dt))
+    prob = Problem(uv=uv_obs, sigma_px=sigma, mask=mask, points_m=POINTS, dt_s=np.full(n - 1, dt),
+                   accel_psd=np.float64(4.0), angular_accel_psd=np.float64(20.0))
     return cam, t, R, prob, f
 
 
@@ -89,8 +90,8 @@ def _numpy_residuals(z, x0: State, prob: Problem, f, cx, cy, s: BatchSettings, r
         r = r * np.sqrt(ratio)[..., None]
     out = [r.reshape(-1)]
     dt = prob.dt_s[:, None, None]
-    for psd, dp, (va, vb) in ((s.accel_psd, t[1:] - t[:-1], (v[:-1], v[1:])),
-                              (s.angular_accel_psd, (R[1:] * R[:-1].inv()).as_rotvec(), (w[:-1], w[1:]))):
+    for psd, dp, (va, vb) in ((prob.accel_psd, t[1:] - t[:-1], (v[:-1], v[1:])),
+                              (prob.angular_accel_psd, (R[1:] * R[:-1].inv()).as_rotvec(), (w[:-1], w[1:]))):
         Q = psd * np.concatenate([np.concatenate([dt**3 / 3, dt**2 / 2], 2), np.concatenate([dt**2 / 2, dt], 2)], 1)
         Li = np.linalg.inv(np.linalg.cholesky(Q))  # (N-1, 2, 2)
         e = np.stack([dp - prob.dt_s[:, None] * va, vb - va], axis=1)  # (N-1, 2, 3)
@@ -146,6 +147,10 @@ def test_covariance_is_the_dense_inverse_and_steps_match_dense_solve(rng):
     ref = least_squares(_numpy_residuals, z0, args=(x0, prob, f, cx, cy, s, False), xtol=1e-14, ftol=1e-14,
                         gtol=1e-14, max_nfev=200)
     Cref = np.linalg.inv(ref.jac.T @ ref.jac)
+    # The groups' redundancies add up to rows - parameters (the anchors' share is ~0).
+    rows = 2 * prob.mask.sum() + 12 * (n - 1)
+    total = float(sol.redundancy_meas + sol.redundancy_prior)
+    assert abs(total - (rows - 12 * n)) < 1e-3 * rows
     for k in range(n):
         np.testing.assert_allclose(cov[k][:3, :3], Cref[12 * k:12 * k + 3, 12 * k:12 * k + 3], rtol=2e-3)
 

@@ -1,0 +1,258 @@
+"""Batch (offline, whole-flight) pose estimation of the LED constellation: a pose in every window.
+
+Composes the problem of :mod:`evproc.kernels.batch_pose` from the merged per-window results of the
+constellation pipeline: the identified blobs of each window (detections: centroid, area, events,
+LED id) and its per-window P3P/PnP pose, if any. Per window and LED, the blobs that kept the LED's
+identity are merged by event-weighted centroid (as :func:`evproc.pipelines.constellation.assign_leds`
+did); the centroid's pixel noise is sigma^2 = floor^2 + A / (4 pi n), the variance of the mean of n
+events spread over a disc of area A (per axis A / 4 pi), plus a floor for what the events' spread
+does not show (blob shape, LED group geometry, calibration). The per-window poses that agree with
+their neighbours (a running median) initialise the solver, interpolated in time between them (linear positions, slerp
+attitudes) and held at the ends.
+
+Windows from the first to the last one with an identified LED get a pose; those farther than
+``max_predict_s`` from any window with an LED do not (a long blind stretch is a guess). Flags:
+FLAG_PRIOR_DOMINATED (< 2 LEDs: the motion prior carries the pose), FLAG_PREDICTED (no LED).
+Long flights are solved in overlapping segments (:func:`segments`), each segment's core kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from evproc.errors import PipelineError
+from evproc.kernels.batch_pose import BatchSettings, Problem, State, solve_batch
+from evproc.kernels.camera import Camera
+from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
+
+_MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
+_FACTOR_RANGE = (0.01, 100.0)  # one round's variance factor is clipped to this (a far start)
+
+SIGMA_COLUMNS = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_distance_m")
+"""Per-pose 1-sigma marginal position uncertainty columns (camera frame axes and along the line of sight)."""
+
+
+@dataclass(frozen=True)
+class BatchEstimatorSettings:
+    """Whole-flight estimation (``estimator: batch``)."""
+
+    solver: BatchSettings = field(default_factory=BatchSettings)
+    """Robust loss, weak priors and LM iterations (evproc.kernels.batch_pose)."""
+    accel_psd: float = 4.0
+    """White linear-acceleration power spectral density of the motion prior (before calibration),
+    m^2/s^3 (4: 2 m/s^2 over 1 s, a quadrotor manoeuvring)."""
+    angular_accel_psd: float = 20.0
+    """White angular-acceleration power spectral density of the motion prior (before calibration),
+    rad^2/s^3."""
+    pixel_floor_px: float = 0.5
+    """Centroid noise not explained by the blob's event spread (before calibration), px."""
+    calibration_rounds: int = 3
+    """Rounds of variance-component estimation: each re-solves with the pixel noise scaled by the
+    measurements' chi^2 / redundancy (Foerstner 1979), so the reported sigmas follow the data;
+    0: keep the configured noise, rounds."""
+    max_predict_s: float = 0.5
+    """Windows farther than this from any window with an identified LED get no pose, s."""
+    segment_s: float = 60.0
+    """Core length of one solved segment of a long flight, s."""
+    halo_s: float = 2.0
+    """Overlap solved on each side of a segment's core and dropped, s (how far one window's
+    information reaches through the motion prior; see docs/run.md)."""
+    pad_windows: int = 256
+    """Windows per segment are padded to a multiple of this (compiled programs are reused), windows."""
+    init_median_s: float = 0.5
+    """Half-width of the running median that screens the per-window poses used to initialise, s."""
+    init_tolerance: float = 0.1
+    """A per-window pose farther than this fraction of its distance from that median is not used, 1."""
+    init_min_jump_m: float = 0.3
+    """... but never closer than this, m."""
+
+
+@dataclass(frozen=True)
+class FlightProblem:
+    """The per-window arrays of a flight (N windows, L LEDs), in window order."""
+
+    t_us: np.ndarray
+    """(N,) window centre times, us."""
+    uv: np.ndarray
+    """(N, L, 2) identified LED centroids, px (0 where absent)."""
+    sigma_px: np.ndarray
+    """(N, L) centroid noise, px."""
+    mask: np.ndarray
+    """(N, L) bool: LED j was identified in window k."""
+    init: State
+    """Initial states (numpy arrays)."""
+    flags: np.ndarray
+    """(N,) uint32 flags carried from the per-window stage (overflow, ambiguity)."""
+
+
+def measurements(t_us: np.ndarray, blobs: dict[str, np.ndarray], led_ids: np.ndarray,
+                 pixel_floor_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(uv (N, L, 2), sigma_px (N, L), mask (N, L)) of the windows ``t_us`` from the detection columns."""
+    n, n_led = len(t_us), len(led_ids)
+    uv, sigma, mask = np.zeros((n, n_led, 2)), np.ones((n, n_led)), np.zeros((n, n_led), bool)
+    lid = np.asarray(blobs["led_id"])
+    keep = np.isin(lid, led_ids)
+    if not keep.any():
+        return uv, sigma, mask
+    k = np.searchsorted(t_us, blobs["t_us"][keep])
+    if np.any(k >= n) or np.any(t_us[np.minimum(k, n - 1)] != blobs["t_us"][keep]):
+        raise PipelineError("batch: detections name windows that the pose table lacks")
+    j = np.searchsorted(led_ids, lid[keep])
+    cell = k * n_led + j
+    w = blobs["n_events"][keep].astype(np.float64)
+    size = n * n_led
+    wsum = np.bincount(cell, w, size)
+    x = np.bincount(cell, w * blobs["x_px"][keep], size)
+    y = np.bincount(cell, w * blobs["y_px"][keep], size)
+    area = np.bincount(cell, blobs["area_px"][keep].astype(np.float64), size)
+    has = wsum > 0
+    uv.reshape(-1, 2)[has] = np.stack([x[has], y[has]], axis=1) / wsum[has, None]
+    sigma.reshape(-1)[has] = np.sqrt(pixel_floor_px**2 + area[has] / (4 * np.pi * wsum[has]))
+    mask.reshape(-1)[has] = True
+    return uv, sigma, mask
+
+
+def _consistent(ts: np.ndarray, xyz: np.ndarray, valid: np.ndarray, settings: "BatchEstimatorSettings") -> np.ndarray:
+    """Valid poses within ``init_tolerance`` (fraction of the distance, at least init_min_jump_m) of the
+    median of the valid positions within ``init_median_s``: drops P3P's flipped or ambiguous roots,
+    which a sequential gate can lock onto when they come first."""
+    idx = np.flatnonzero(valid)
+    ok = valid.copy()
+    lo = np.searchsorted(ts[idx], ts[idx] - settings.init_median_s)
+    hi = np.searchsorted(ts[idx], ts[idx] + settings.init_median_s, side="right")
+    for a, (i, j) in enumerate(zip(lo, hi)):
+        med = np.median(xyz[idx[i:j]], axis=0)
+        tol = max(settings.init_min_jump_m, settings.init_tolerance * float(np.linalg.norm(med)))
+        ok[idx[a]] = np.linalg.norm(xyz[idx[a]] - med) <= tol
+    return ok
+
+
+def initial_states(t_us: np.ndarray, poses: dict[str, np.ndarray], settings: "BatchEstimatorSettings") -> State | None:
+    """Per-window initial states from the consistent per-window poses (None when there is none)."""
+    xyz = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
+    valid = np.asarray(poses["valid"], bool) & np.all(np.isfinite(xyz), axis=1)
+    ts = t_us.astype(np.float64) * 1e-6
+    idx = np.flatnonzero(_consistent(ts, xyz, valid, settings)) if valid.any() else np.zeros(0, int)
+    if idx.size == 0:
+        return None
+    t = np.stack([np.interp(ts, ts[idx], xyz[idx, a]) for a in range(3)], axis=1)
+    q = np.stack([poses[c][idx] for c in ("qx", "qy", "qz", "qw")], axis=1)
+    if idx.size == 1:
+        R = np.repeat(Rotation.from_quat(q).as_matrix(), len(ts), axis=0)
+    else:
+        R = Slerp(ts[idx], Rotation.from_quat(q))(np.clip(ts, ts[idx[0]], ts[idx[-1]])).as_matrix()
+    v = np.gradient(t, ts, axis=0) if len(ts) > 1 else np.zeros_like(t)
+    return State(t, R, v, np.zeros_like(t))
+
+
+def build_problem(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], led_ids: np.ndarray,
+                  settings: BatchEstimatorSettings) -> FlightProblem | None:
+    """The flight's problem from merged per-window pose rows and detections (None: nothing to solve)."""
+    t_us = np.asarray(poses["t_us"], np.int64)
+    if t_us.size > 1 and np.any(np.diff(t_us) <= 0):
+        raise PipelineError("batch: pose rows must be in strictly increasing time order")
+    uv, sigma, mask = measurements(t_us, blobs, np.asarray(led_ids), settings.pixel_floor_px)
+    init = initial_states(t_us, poses, settings)
+    if init is None or not mask.any():
+        return None
+    return FlightProblem(t_us, uv, sigma, mask, init, np.asarray(poses["flags"], np.uint32))
+
+
+def segments(n: int, core: int, halo: int) -> list[tuple[int, int, int, int]]:
+    """(lo, hi, core_lo, core_hi) index ranges covering [0, n): cores tile it, each solved over
+    [lo, hi) = core widened by ``halo`` on both sides (clipped)."""
+    if core < 1 or halo < 0:
+        raise PipelineError(f"batch: segment core {core} and halo {halo} windows must be >= 1 and >= 0")
+    out = []
+    for c0 in range(0, n, core):
+        c1 = min(c0 + core, n)
+        out.append((max(c0 - halo, 0), min(c1 + halo, n), c0, c1))
+    return out
+
+
+def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np.ndarray, sigma_px: np.ndarray,
+                  mask: np.ndarray, init: State, settings: BatchEstimatorSettings) -> dict[str, np.ndarray]:
+    """Solve one run of windows (arrays as in :class:`FlightProblem`); states and covariances as numpy.
+
+    The run is padded at its end to a multiple of ``pad_windows`` with windows without LEDs, which
+    the prior carries freely and so do not change the estimate of the real ones.
+    """
+    n = len(t_us)
+    if n < 2:
+        raise PipelineError("batch: a segment needs at least 2 windows")
+    size = -(-n // settings.pad_windows) * settings.pad_windows
+    pad = size - n
+    step = float(np.median(np.diff(t_us))) * 1e-6
+    dt = np.concatenate([np.diff(t_us) * 1e-6, np.full(pad, step)])
+
+    def ext(a, fill=None):
+        a = np.asarray(a)
+        tail = np.repeat(a[-1:], pad, axis=0) if fill is None else np.full((pad,) + a.shape[1:], fill, a.dtype)
+        return np.concatenate([a, tail], axis=0)
+
+    prob = Problem(uv=jnp.asarray(ext(uv, 0.0)), sigma_px=jnp.asarray(ext(sigma_px, 1.0)),
+                   mask=jnp.asarray(ext(mask, False)), points_m=jnp.asarray(points_m, jnp.float64),
+                   dt_s=jnp.asarray(dt), accel_psd=jnp.float64(settings.accel_psd),
+                   angular_accel_psd=jnp.float64(settings.angular_accel_psd))
+    x0 = State(*(jnp.asarray(ext(a), jnp.float64) for a in init))
+    sol = solve_batch(camera, x0, prob, settings.solver)
+    scale_px = 1.0
+    for _ in range(settings.calibration_rounds):
+        # Variance component of the pixel measurements (Foerstner 1979): their chi^2 over their
+        # redundancy estimates the factor their variances are off by. The motion prior's is not
+        # estimated: a flight's deviation from constant velocity is smooth, not white, so its chi^2
+        # would shrink the process noise and over-smooth.
+        red_m = float(sol.redundancy_meas)
+        if red_m < _MIN_REDUNDANCY:
+            break
+        f_m = float(np.clip(float(sol.chi2_meas) / red_m, *_FACTOR_RANGE))
+        scale_px *= np.sqrt(f_m)
+        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m))
+        sol = solve_batch(camera, sol.state, prob, settings.solver)
+    return {"t": np.asarray(sol.state.t)[:n], "R": np.asarray(sol.state.R)[:n], "v": np.asarray(sol.state.v)[:n],
+            "w": np.asarray(sol.state.w)[:n], "cov": np.asarray(sol.cov)[:n], "res": np.asarray(sol.residual_px)[:n],
+            "iterations": int(sol.iterations), "pixel_scale": scale_px}
+
+
+def stitch(parts: list[dict[str, np.ndarray]], bounds: list[tuple[int, int, int, int]]) -> dict[str, np.ndarray]:
+    """Concatenate each segment's core rows (segments as returned by :func:`segments`)."""
+    keys = [k for k in parts[0] if isinstance(parts[0][k], np.ndarray)]
+    return {k: np.concatenate([p[k][c0 - lo:c1 - lo] for p, (lo, _, c0, c1) in zip(parts, bounds)]) for k in keys}
+
+
+def pose_rows(prob: FlightProblem, sol: dict[str, np.ndarray], led_ids: np.ndarray,
+              settings: BatchEstimatorSettings) -> dict[str, np.ndarray]:
+    """poses.parquet columns of the windows that get a pose (see the module docstring)."""
+    from evproc.kernels.so3 import from_matrix
+
+    n_leds = prob.mask.sum(axis=1)
+    seen = np.flatnonzero(n_leds > 0)
+    ts = prob.t_us.astype(np.float64) * 1e-6
+    # Distance in time to the nearest window with an LED.
+    pos = np.clip(np.searchsorted(ts[seen], ts), 1, len(seen) - 1) if len(seen) > 1 else np.zeros(len(ts), int)
+    near = np.minimum(np.abs(ts - ts[seen][pos]), np.abs(ts - ts[seen][np.maximum(pos - 1, 0)]))
+    keep = (np.arange(len(ts)) >= seen[0]) & (np.arange(len(ts)) <= seen[-1]) & (near <= settings.max_predict_s)
+    t, R, cov = sol["t"][keep], sol["R"][keep], sol["cov"][keep]
+    q = np.asarray(from_matrix(jnp.asarray(R)))
+    Cp = cov[:, :3, :3]
+    dist = np.linalg.norm(t, axis=1)
+    u = t / np.maximum(dist, 1e-12)[:, None]
+    m = prob.mask[keep]
+    res = sol["res"][keep]
+    cnt = m.sum(axis=1)
+    rms = np.where(cnt > 0, np.sqrt(np.sum(res**2, axis=(1, 2)) / np.maximum(cnt, 1)), np.nan)
+    flags = prob.flags[keep] & ~np.uint32(FLAG_AMBIGUOUS)
+    flags |= np.where(cnt < 2, FLAG_PRIOR_DOMINATED, 0).astype(np.uint32)
+    flags |= np.where(cnt == 0, FLAG_PREDICTED, 0).astype(np.uint32)
+    used = np.array([",".join(str(int(i)) for i in led_ids[row]) for row in m], dtype="U64")
+    return {
+        "keep": keep, "x_m": t[:, 0].copy(), "y_m": t[:, 1].copy(), "z_m": t[:, 2].copy(), "distance_m": dist,
+        "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3], "n_leds": cnt.astype(np.int16),
+        "leds_used": used, "residual_px": rms, "flags": flags.astype(np.uint32),
+        "sigma_x_m": np.sqrt(Cp[:, 0, 0]), "sigma_y_m": np.sqrt(Cp[:, 1, 1]), "sigma_z_m": np.sqrt(Cp[:, 2, 2]),
+        "sigma_distance_m": np.sqrt(np.einsum("ni,nij,nj->n", u, Cp, u)),
+    }

@@ -1,0 +1,126 @@
+"""Batch estimator from per-window detections: coverage through 2-, 1- and 0-LED stretches, calibrated
+uncertainty, and segmented solves stitched equal to one whole-flight solve (within the noise)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from evproc.cluster.schedule import ScheduleSettings
+from evproc.estimate import estimate_batch, solve_flight
+from evproc.kernels.camera import Camera
+from evproc.pipelines import batch
+from evproc.pipelines.constellation import ConstellationModel
+from evproc.pipelines.temporal import FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
+from evproc.pipelines.windows import POSE_COLUMNS
+
+STEP_US = 20_000
+LEDS = np.array([[0.18, 0.18, -0.02], [0.18, -0.18, -0.02], [-0.18, -0.18, -0.02], [-0.18, 0.18, -0.02]])
+
+
+def _flight(rng, n, lens="pinhole"):
+    """Truth, per-window pose rows and blob rows of a synthetic flight 3-9 m from the camera."""
+    tt = np.arange(n) * STEP_US * 1e-6
+    t = np.stack([0.8 * np.sin(1.1 * tt), 0.2 + 0.3 * np.cos(0.8 * tt), 6.0 + 3.0 * np.sin(0.5 * tt)], axis=1)
+    R = (Rotation.from_rotvec(np.stack([0.05 * tt, 0.5 * np.sin(0.6 * tt), 0.0 * tt], axis=1))
+         * Rotation.from_euler("x", -90, degrees=True)).as_matrix()
+    w, h = 1280, 720
+    if lens == "fisheye":
+        f = 0.5 * w / np.radians(93.5)
+        cam = Camera("pinhole-equi", w, h, np.array([f, f, (w - 1) / 2, (h - 1) / 2, 0, 0, 0, 0.0]))
+    else:
+        f = 900.0
+        cam = Camera("pinhole-radtan", w, h, np.array([f, f, (w - 1) / 2, (h - 1) / 2, 0, 0, 0, 0, 0.0]))
+    from evproc.kernels.camera import project
+
+    uv = np.asarray(project(cam, np.einsum("nij,lj->nli", R, LEDS) + t[:, None])[0])
+    # Visible LEDs: mostly 2, stretches of 3-4 (where per-window poses exist), 1 and none.
+    n_vis = np.full(n, 2)
+    n_vis[(np.arange(n) % 50) < 8] = 3
+    n_vis[(np.arange(n) % 50) < 3] = 4
+    n_vis[(np.arange(n) % 70) >= 64] = 1
+    n_vis[(np.arange(n) % 97) >= 93] = 0
+    rows = {k: np.zeros(n, dt) if dt.kind != "f" else np.full(n, np.nan) for k, dt in POSE_COLUMNS.items()}
+    t_us = np.arange(n, dtype=np.int64) * STEP_US + STEP_US // 2
+    rows.update(t_us=t_us, window_t0_us=t_us - STEP_US // 2, window_t1_us=t_us + STEP_US // 2)
+    blobs = {k: [] for k in ("t_us", "x_px", "y_px", "area_px", "n_events", "led_id")}
+    for k in range(n):
+        ids = (np.arange(n_vis[k]) + k // 40) % 4
+        for j in ids:
+            area, nev = rng.integers(6, 30), rng.integers(40, 400)
+            sig = np.sqrt(0.5**2 + area / (4 * np.pi * nev))
+            xy = uv[k, j] + sig * rng.normal(size=2)
+            for key, val in zip(blobs, (t_us[k], xy[0], xy[1], area, nev, j)):
+                blobs[key].append(val)
+        if n_vis[k] >= 3:  # a per-window P3P/PnP pose: truth plus its typical error
+            q = Rotation.from_rotvec(rng.normal(scale=0.01, size=3)) * Rotation.from_matrix(R[k])
+            p = t[k] * (1 + 0.004 * rng.normal()) + 0.005 * rng.normal(size=3)
+            rows["x_m"][k], rows["y_m"][k], rows["z_m"][k] = p
+            rows["qx"][k], rows["qy"][k], rows["qz"][k], rows["qw"][k] = q.as_quat()
+            rows["valid"][k] = True
+            rows["n_leds"][k] = n_vis[k]
+    blobs = {k: np.asarray(v) for k, v in blobs.items()}
+    model = ConstellationModel(camera=cam, led_ids=np.arange(4), led_positions_m=LEDS, led_normals=LEDS,
+                               led_freqs_hz=np.array([1000.0, 1500, 2200, 3100]))
+    return t, R, rows, blobs, model, n_vis
+
+
+# One padded size (128) for the whole flight and its segments: one compiled program per lens.
+SETTINGS = batch.BatchEstimatorSettings(pad_windows=128, segment_s=1e6)
+
+
+@pytest.mark.parametrize("lens", ["pinhole", "fisheye"])
+def test_every_window_gets_an_accurate_pose_with_calibrated_sigma(rng, lens):
+    n = 120
+    t, R, rows, blobs, model, n_vis = _flight(rng, n, lens)
+    out = estimate_batch(rows, blobs, model=model, step_us=STEP_US, settings=SETTINGS,
+                         schedule=ScheduleSettings(n_workers=0))
+    k = np.searchsorted(rows["t_us"], out["t_us"])
+    # Coverage: every window from the first to the last LED (the blind stretches are shorter than
+    # max_predict_s).
+    assert len(k) == n
+    err = np.stack([out["x_m"], out["y_m"], out["z_m"]], axis=1) - t[k]
+    d_err = out["distance_m"] - np.linalg.norm(t[k], axis=1)
+    # Issue 17's goal is 0.25 m over 1-20 m; this flight is 3-9 m (the fisheye's 390 px focal length
+    # makes it 2.3x noisier than the 900 px pinhole).
+    assert np.mean(np.abs(d_err)) < 0.1, np.mean(np.abs(d_err))
+    assert np.median(np.linalg.norm(err[n_vis >= 3], axis=1)) < 0.1
+    # The distance's 1-sigma bound holds the true error in 68 % of windows if the model is right;
+    # the prior's 4 m^2/s^3 exceed this flight's ~1 m/s^2 accelerations, so the bounds are conservative.
+    cover = np.mean(np.abs(d_err) <= out["sigma_distance_m"])
+    assert 0.55 <= cover <= 0.99, cover
+    np.testing.assert_array_equal((out["flags"] & FLAG_PRIOR_DOMINATED) > 0, n_vis < 2)
+    np.testing.assert_array_equal((out["flags"] & FLAG_PREDICTED) > 0, n_vis == 0)
+    # Predicted windows are less certain than the windows that see LEDs.
+    assert np.median(out["sigma_distance_m"][n_vis == 0]) > np.median(out["sigma_distance_m"][n_vis >= 3])
+
+
+def test_segmented_solve_equals_the_whole_flight_solve(rng):
+    n = 120
+    _, _, rows, blobs, model, _ = _flight(rng, n)
+    prob = batch.build_problem(rows, blobs, model.led_ids, SETTINGS)
+    whole, n_seg = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=SETTINGS)
+    assert n_seg == 1
+    seg = replace(SETTINGS, segment_s=1.0, halo_s=0.6)  # 50-window cores, 30-window halos
+    parts, n_seg = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=seg,
+                                schedule=ScheduleSettings(n_workers=0))
+    assert n_seg == 3
+    sigma = np.sqrt(np.einsum("nii->ni", whole["cov"][:, :3, :3]))
+    diff = np.abs(parts["t"] - whole["t"])
+    # Within the noise: each segment also calibrates its own pixel-noise factor (a few % apart).
+    assert np.all(diff <= 0.25 * sigma), (diff / sigma).max()
+
+
+def test_segments_tile_the_windows():
+    b = batch.segments(10, 4, 2)
+    assert b == [(0, 6, 0, 4), (2, 10, 4, 8), (6, 10, 8, 10)]
+    with pytest.raises(Exception, match="core"):
+        batch.segments(10, 0, 2)
+
+
+def test_no_per_window_pose_gives_no_rows(rng):
+    _, _, rows, blobs, model, _ = _flight(rng, 20)
+    rows["valid"][:] = False
+    out = estimate_batch(rows, blobs, model=model, step_us=STEP_US, settings=SETTINGS)
+    assert len(out["t_us"]) == 0 and set(batch.SIGMA_COLUMNS) <= set(out)
