@@ -30,7 +30,9 @@ def test_parquet_has_contract_columns_and_dtypes(rng, tmp_path):
     poses = _poses(rng, 4)
     outputs.write_poses_parquet(tmp_path / "p.parquet", poses)
     table = pq.read_table(tmp_path / "p.parquet")
-    assert table.column_names == list(outputs.PARQUET_COLUMNS)
+    assert table.column_names == list(outputs.PARQUET_COLUMNS) + list(outputs.SIGMA_COLUMNS)
+    # The window estimator has no uncertainty: the sigma columns are there, NaN.
+    assert all(np.isnan(table.column(c).to_numpy()).all() for c in outputs.SIGMA_COLUMNS)
     types = {f.name: str(f.type) for f in table.schema}
     assert types["t_us"] == "int64" and types["n_leds"] == "int16" and types["flags"] == "uint32"
     assert types["leds_used"] == "string" and types["qw"] == "double"

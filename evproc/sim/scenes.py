@@ -168,8 +168,13 @@ def ring_marker(diameter_m: float = 0.61, freq_hz: float = 40.0, n_leds: int = 2
 def make_scene(name: str, **overrides) -> SceneSettings:
     """The preset ``name`` with ``SceneSettings`` fields replaced by ``overrides``."""
     if name == "uvdar":
+        # The X500's body, battery and motor bells seen edge-on hide more than a 0.11 m sphere: 0.22 m
+        # hides both far arms when the camera looks between them, so with the pilot's slow yaw swing
+        # long stretches show 2 LEDs (36-40 % of windows), as on real flights (issue 17).
         base = SceneSettings(name="uvdar", marker=x500_marker(),
-                             trajectory=TrajectorySettings(kind="circle", speed_mps=2.0, size_m=1.5))
+                             trajectory=TrajectorySettings(kind="circle", speed_mps=2.0, size_m=1.5,
+                                                           yaw_swing_deg=60.0),
+                             optics=OpticsSettings(body_radius_m=0.22))
     elif name == "ring":
         base = SceneSettings(
             name="ring", marker=ring_marker(),

@@ -40,6 +40,11 @@ class TrajectorySettings:
     """Extra yaw rate for hover and land, deg/s (turns the arms so that some get occluded)."""
     duration_s: float = 2.0
     """Flight duration the path is laid out for (pass and land span it), s."""
+    yaw_swing_deg: float = 0.0
+    """Amplitude of a slow sinusoidal yaw swing added to every path's heading (a pilot turning the
+    airframe: arms swing behind it and their LEDs stay hidden for long stretches), deg."""
+    yaw_swing_period_s: float = 6.0
+    """Period of the yaw swing, s."""
     view_dir_enu: tuple[float, float, float] = (0.0, 1.0, 0.0)
     """Horizontal direction from the camera to the centre (sets 'across' and 'towards' the camera)."""
 
@@ -52,6 +57,9 @@ class TrajectorySettings:
             raise SimulationError(f"trajectory size_m must be > 0, got {self.size_m}")
         if not (self.duration_s > 0.0):
             raise SimulationError(f"trajectory duration_s must be > 0, got {self.duration_s}")
+        if not (0.0 <= self.yaw_swing_deg <= 180.0 and self.yaw_swing_period_s > 0.0):
+            raise SimulationError(f"trajectory yaw swing {self.yaw_swing_deg} deg / {self.yaw_swing_period_s} s: "
+                                  "need 0-180 deg and a period > 0 s")
 
 
 def _min_jerk(s: np.ndarray) -> np.ndarray:
@@ -115,7 +123,8 @@ class Trajectory:
         """Heading of body x from east, counter-clockwise, (N,), rad."""
         st = self.settings
         t = np.asarray(t_s, dtype=np.float64)
-        base = np.deg2rad(st.heading_deg)
+        swing = np.deg2rad(st.yaw_swing_deg) * np.sin(2.0 * np.pi * t / st.yaw_swing_period_s)
+        base = np.deg2rad(st.heading_deg) + swing
         if st.kind in ("hover", "land"):
             return base + np.deg2rad(st.yaw_rate_dps) * t
         if st.kind == "pass":

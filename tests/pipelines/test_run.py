@@ -54,11 +54,54 @@ def test_constellation_tracks_ground_truth_and_ignores_chunking(uvdar, tmp_path)
     t_us = np.array(poses["t_us"])
     est = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
     err = np.linalg.norm(est - gt_positions(uvdar, t_us), axis=1)
-    assert one.n_windows == 30 and len(t_us) >= 0.8 * one.n_windows
+    # The uvdar scene hides 1-2 LEDs for stretches (issue 17): per-window poses exist where 3+ are seen.
+    assert one.n_windows == 30 and len(t_us) >= 0.8 * np.sum(_visible_leds(uvdar, _window_centres(one)) >= 3)
     assert np.median(err) < 0.05 and np.percentile(err, 90) < 0.15
     tum = np.loadtxt(tmp_path / "one" / "poses.tum")
     np.testing.assert_allclose(tum[:, 0], t_us * 1e-6)
     assert not (tmp_path / "one" / "chunks").exists()
+
+
+def _visible_leds(sim: Path, t_us: np.ndarray) -> np.ndarray:
+    """LEDs visible at the window centres t_us (nearest visibility.csv sample)."""
+    t_s, n = [], []
+    for line in (sim / "visibility.csv").read_text().splitlines()[1:]:
+        t, ids = line.split(",", 1)
+        t_s.append(float(t))
+        n.append(len([i for i in ids.strip('"').split(",") if i]))
+    k = np.clip(np.searchsorted(np.array(t_s), np.asarray(t_us) * 1e-6), 0, len(t_s) - 1)
+    return np.array(n)[k]
+
+
+def _window_centres(result) -> np.ndarray:
+    run_json = yaml.safe_load((result.output / "run.json").read_text())
+    w = run_json["windows"]
+    return run_json["inputs"]["t_first_us"] // w["step_us"] * w["step_us"] + w["step_us"] * np.arange(
+        w["n_windows"]) + w["window_us"] // 2
+
+
+def test_batch_estimator_gives_a_pose_where_two_leds_are_seen(uvdar, tmp_path):
+    res = run(config=_config(uvdar, tmp_path / "b", estimator="batch"), log=lambda m: None)
+    poses = pq.read_table(tmp_path / "b" / "poses.parquet").to_pydict()
+    t_us = np.array(poses["t_us"])
+    centres = _window_centres(res)
+    assert np.all(np.isin(t_us, centres))
+    seen2 = centres[_visible_leds(uvdar, centres) >= 2]
+    assert np.mean(np.isin(seen2, t_us)) >= 0.95
+    est = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
+    err = np.linalg.norm(est - gt_positions(uvdar, t_us), axis=1)
+    two = np.array(poses["n_leds"]) >= 2
+    # Issue 17's accuracy goal is a distance MAE <= 0.25 m. This flight ends in 7 windows with 2 LEDs
+    # after the last 3-LED one, where the estimate drifts to 0.22 m (bench/RESULTS.md, issue 17).
+    d_err = np.linalg.norm(est, axis=1) - np.linalg.norm(gt_positions(uvdar, t_us), axis=1)
+    assert np.median(err[two]) < 0.05 and np.mean(np.abs(d_err[two])) < 0.25
+    sigma = np.array(poses["sigma_distance_m"])
+    assert np.all(np.isfinite(sigma)) and np.all(sigma > 0)
+    # Windows left to the motion prior (< 2 LEDs, flag bit 4) say so in their uncertainty.
+    prior = (np.array(poses["flags"]) & 16) > 0
+    np.testing.assert_array_equal(prior, ~two)
+    if prior.any():
+        assert np.median(sigma[prior]) > np.median(sigma[two])
 
 
 @pytest.mark.parametrize("method", ["conic", "papers"])
