@@ -31,6 +31,8 @@ class DemoSettings:
     """Flight path of the simulated UAV (see ``evproc simulate --help``)."""
     n_workers: int | None = None
     """Dask workers for the pipeline (None: the run's default for this machine)."""
+    estimator: str | None = None
+    """Pose estimator of the run, 'window' or 'batch' (None: the run's default, RunConfig.estimator)."""
 
 
 @dataclass(frozen=True)
@@ -92,7 +94,8 @@ def demo(*, out_dir: str | Path, settings: DemoSettings | None = None, overwrite
                                               progress=progress))
     schedule = ScheduleSettings() if settings.n_workers is None else ScheduleSettings(n_workers=settings.n_workers)
     config = RunConfig(output=run_dir, camera=sim_dir / "camchain.yaml", pipeline="constellation",
-                       recording=store, marker=sim_dir / "marker.yaml", overwrite=True, schedule=schedule)
+                       recording=store, marker=sim_dir / "marker.yaml", overwrite=True, schedule=schedule,
+                       **({} if settings.estimator is None else {"estimator": settings.estimator}))
     ran = stage("localize", lambda: run(config=config, log=log))
     result = stage("evaluate", lambda: evaluate(
         poses=run_dir / "poses.parquet", ground_truth=sim_dir / "gnss.nmea", gt_format="nmea",
@@ -102,6 +105,10 @@ def demo(*, out_dir: str | Path, settings: DemoSettings | None = None, overwrite
     truth = load_yaml(sim_dir / "truth.yaml", GroundTruthError)
     true_offset = float(truth["clock_offset_s"])
     lines = summary_lines(result)
+    cov = result.metrics.get("coverage_2_leds")
+    if cov:
+        lines.append(f"coverage: {100 * cov['rate']:.1f} % of the {cov['n_visible']} windows with >= 2 LEDs visible "
+                     f"have a pose ({config.estimator} estimator)")
     lines.append(f"clock offset: estimated {result.offset.offset_s:.4f} s, true {true_offset:.4f} s "
                  f"(error {abs(result.offset.offset_s - true_offset) * 1e3:.1f} ms)")
     lines.append("stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))

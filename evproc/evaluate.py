@@ -8,7 +8,7 @@ the ground truth to pose times (no extrapolation, no bridging of gaps); optional
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -243,8 +243,15 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
         "error_vs_range": st.error_vs_range(errors, ranges, bin_m=s.range_bin_m, min_count=s.min_bin_count),
     }
     metrics["attitude_deg"] = None if range_only else _attitude(p, interp.quaternions, m, alignment)
+    if p.n_leds is not None:
+        range_err = np.linalg.norm(est, axis=1) - ranges
+        metrics["by_leds_seen"] = st.by_leds_seen(p.n_leds[m], errors, range_err,
+                                                  None if p.sigma_distance_m is None else p.sigma_distance_m[m])
     if visibility is not None:
         metrics["detection"] = _detection(p, Path(visibility), settings)
+        if settings.min_visible_leds != 2:
+            # Coverage where a batch estimate is possible (>= 2 LEDs), beside the per-window rate.
+            metrics["coverage_2_leds"] = _detection(p, Path(visibility), replace(settings, min_visible_leds=2))
     return EvalResult(metrics["name"], p.t_s[m], est, gt_pos, errors, ranges, offset, alignment, metrics)
 
 

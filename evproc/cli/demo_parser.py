@@ -19,6 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="flight length, s")
     parser.add_argument("--seed", type=int, default=None, help="simulator seed")
     parser.add_argument("--workers", type=int, default=None, help="dask workers for the pipeline")
+    parser.add_argument("--estimator", choices=["window", "batch"], default=None,
+                        help="pose estimator of the run (default: the run's)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing demo folder")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -26,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from evproc.demo import DemoSettings, demo
 
-    over = {k: v for k, v in (("duration_s", args.duration), ("seed", args.seed), ("n_workers", args.workers))
+    over = {k: v for k, v in (("duration_s", args.duration), ("seed", args.seed), ("n_workers", args.workers),
+                              ("estimator", args.estimator))
             if v is not None}
     result = demo(out_dir=args.output, settings=DemoSettings(**over), overwrite=args.overwrite,
                   progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr, flush=True))

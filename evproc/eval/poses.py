@@ -35,6 +35,10 @@ class Poses:
     """Window ends, s, camera clock (parquet only)."""
     flags: np.ndarray
     """uint32 flags (bit 0 gated outlier, bit 1 smoothed, bit 2 ambiguous)."""
+    n_leds: np.ndarray | None = None
+    """LEDs seen in each pose's window (parquet only), or None."""
+    sigma_distance_m: np.ndarray | None = None
+    """1-sigma distance uncertainty (batch estimator; NaN where not estimated), m, or None."""
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -84,7 +88,9 @@ def read_poses(path: str | Path) -> Poses:
     return Poses(t_us[order] * 1e-6, pos, q,
                  None if roll is None else roll[order], None if pitch is None else pitch[order],
                  None if w0 is None else w0[order] * 1e-6, None if w1 is None else w1[order] * 1e-6,
-                 flags[order])
+                 flags[order], None if "n_leds" not in table.column_names else
+                 table.column("n_leds").to_numpy().astype(np.int64)[order],
+                 None if (sd := _col(table, "sigma_distance_m")) is None else sd[order])
 
 
 def write_poses_parquet(path: str | Path, *, t_us: np.ndarray, positions: np.ndarray,

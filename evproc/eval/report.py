@@ -100,6 +100,10 @@ def _stats_rows(m: dict) -> list[dict]:
     if det:
         rows.append({"metric": "detection rate (windows with a pose / marker visible)", "value": det["rate"],
                      "n": det["n_visible"]})
+    cov = m.get("coverage_2_leds")
+    if cov:
+        rows.append({"metric": "coverage (windows with a pose / >= 2 LEDs visible)", "value": cov["rate"],
+                     "n": cov["n_visible"]})
     for k, v in (m.get("attitude_deg") or {}).items():
         rows.append({"metric": f"{k.replace('_abs', '')} error, mean |.| [deg]", "value": v["mean"], "n": v["n"]})
         rows.append({"metric": f"{k.replace('_abs', '')} error, RMSE [deg]", "value": v["rmse"], "n": v["n"]})
@@ -188,6 +192,7 @@ def flight_html(r: EvalResult) -> str:
             + (f"<p class=note>{html.escape(m['gt_notes']['parser'])}</p>" if m["gt_notes"].get("parser") else "")
             + "<h2>Statistics</h2>" + _table(_stats_rows(m))
             + "<h2>Error against range</h2>" + _table(m["error_vs_range"])
+            + ("<h2>Error by LEDs seen</h2>" + _table(m["by_leds_seen"]) if m.get("by_leds_seen") else "")
             + "<h2>Figures</h2><div class=figs>" + "".join(figs) + "</div>")
     return _page(f"evproc evaluation: {r.name}", body)
 

@@ -217,3 +217,19 @@ def roll_pitch_rad(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles, rad, wrapped to [-pi, pi)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def by_leds_seen(n_leds: np.ndarray, errors_m: np.ndarray, range_errors_m: np.ndarray,
+                 sigma_distance_m: np.ndarray | None) -> list[dict]:
+    """Per number of LEDs seen (N,): poses, position error median, range MAE and, where a 1-sigma
+    distance bound exists, the fraction of poses whose range error lies within it (68 % if calibrated)."""
+    rows = []
+    for k in np.unique(n_leds):
+        m = n_leds == k
+        row = {"n_leds": int(k), "n": int(m.sum()), "median_m": float(np.median(errors_m[m])),
+               "range_mae_m": float(np.mean(np.abs(range_errors_m[m])))}
+        if sigma_distance_m is not None and np.isfinite(sigma_distance_m[m]).any():
+            ok = m & np.isfinite(sigma_distance_m)
+            row["within_1sigma"] = float(np.mean(np.abs(range_errors_m[ok]) <= sigma_distance_m[ok]))
+        rows.append(row)
+    return rows
