@@ -30,7 +30,10 @@ from evproc.kernels.camera import Camera
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
 
 _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
-_FACTOR_RANGE = (0.01, 100.0)  # one round's variance factor is clipped to this (a far start)
+# One round's variance factor is clipped to this: never below 1, the configured noise is a floor.
+# Lowered, it made the bounds overconfident where errors the model lacks (an LED dimming as the
+# airframe hides it, view-dependent LED-group centroids) dominate (bench/RESULTS.md, issue 17).
+_FACTOR_RANGE = (1.0, 100.0)
 
 SIGMA_COLUMNS = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_distance_m")
 """Per-pose 1-sigma marginal position uncertainty columns (camera frame axes and along the line of sight)."""
@@ -51,9 +54,9 @@ class BatchEstimatorSettings:
     pixel_floor_px: float = 0.5
     """Centroid noise not explained by the blob's event spread (before calibration), px."""
     calibration_rounds: int = 3
-    """Rounds of variance-component estimation: each re-solves with the pixel noise scaled by the
-    measurements' chi^2 / redundancy (Foerstner 1979), so the reported sigmas follow the data;
-    0: keep the configured noise, rounds."""
+    """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
+    measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
+    configured widen the reported sigmas; 0: keep the configured noise, rounds."""
     max_predict_s: float = 0.5
     """Windows farther than this from any window with an identified LED get no pose, s."""
     segment_s: float = 60.0
