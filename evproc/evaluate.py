@@ -9,7 +9,7 @@ the ground truth to pose times (no extrapolation, no bridging of gaps); optional
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -308,8 +308,15 @@ def evaluate(*, poses: str | Path, ground_truth: str | Path, gt_format: GtFormat
         "error_vs_range": st.error_vs_range(errors, ranges, bin_m=s.range_bin_m, min_count=s.min_bin_count),
     }
     metrics["attitude_deg"] = None if range_only else _attitude(p, q_at, m, alignment)
+    if p.n_leds is not None:
+        range_err = np.linalg.norm(est, axis=1) - ranges
+        metrics["by_leds_seen"] = st.by_leds_seen(p.n_leds[m], errors, range_err,
+                                                  None if p.sigma_distance_m is None else p.sigma_distance_m[m])
     if visibility is not None:
         metrics["detection"] = _detection(p, Path(visibility), settings)
+        if settings.min_visible_leds != 2:
+            # Coverage where a batch estimate is possible (>= 2 LEDs), beside the per-window rate.
+            metrics["coverage_2_leds"] = _detection(p, Path(visibility), replace(settings, min_visible_leds=2))
     t_m = p.t_s[m]
     span = (gt_on_cam.t_s >= t_m[0]) & (gt_on_cam.t_s <= t_m[-1])
     path_t, path = (None, None) if range_only else (gt_on_cam.t_s[span], gt_on_cam.positions[span])

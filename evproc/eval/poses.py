@@ -37,6 +37,10 @@ class Poses:
     """uint32 flags (bit 0 gated outlier, bit 1 smoothed, bit 2 ambiguous)."""
     repeated_times: int = 0
     """TUM rows dropped because they repeated the time of the row before (the first is kept)."""
+    n_leds: np.ndarray | None = None
+    """LEDs seen in each pose's window (parquet only), or None."""
+    sigma_distance_m: np.ndarray | None = None
+    """1-sigma distance uncertainty (batch estimator; NaN where not estimated), m, or None."""
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -62,7 +66,7 @@ def read_poses(path: str | Path) -> Poses:
         q = tr.quaternions.copy()
         q[np.all(q == np.array([0.0, 0.0, 0.0, 1.0]), axis=1)] = np.nan
         return Poses(tr.t_s, tr.positions, q if np.isfinite(q).any() else None, None, None, None, None,
-                     np.zeros(len(tr), np.uint32), tr.repeated_times)
+                     np.zeros(len(tr), np.uint32), repeated_times=tr.repeated_times)
     table = pq.read_table(path)
     missing = [c for c in REQUIRED if c not in table.column_names]
     if missing:
@@ -86,7 +90,10 @@ def read_poses(path: str | Path) -> Poses:
     return Poses(t_us[order] * 1e-6, pos, q,
                  None if roll is None else roll[order], None if pitch is None else pitch[order],
                  None if w0 is None else w0[order] * 1e-6, None if w1 is None else w1[order] * 1e-6,
-                 flags[order])
+                 flags[order],
+                 n_leds=None if "n_leds" not in table.column_names else
+                 table.column("n_leds").to_numpy().astype(np.int64)[order],
+                 sigma_distance_m=None if (sd := _col(table, "sigma_distance_m")) is None else sd[order])
 
 
 def write_poses_parquet(path: str | Path, *, t_us: np.ndarray, positions: np.ndarray,
