@@ -72,8 +72,9 @@ def test_o1_second_run_into_a_busy_folder_refuses_naming_the_holder(sim, tmp_pat
     assert not (out / LOCK_NAME).exists()
     summary = json.loads((out / "run.json").read_text())
     assert summary["windows"]["n_windows"] == 30  # the whole 0.6 s flight at 50 Hz, nothing merged in
+    assert len(list((out / "chunks").glob("chunk-*.npz"))) == 3  # this job's three, none of the other's
     last_pose_s = float(_poses(out).decode().strip().splitlines()[-1].split()[0])
-    assert last_pose_s > 0.5
+    assert last_pose_s > 0.4  # a pose from the last 0.2 s chunk (the yaw swing hides LEDs near its end)
 
 
 def test_o2_o3_o4_truncated_chunk_leftovers_and_overwrite(sim, tmp_path):
