@@ -29,6 +29,7 @@ from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
 from evproc.kernels.counting import CountSettings, count_windows, dense_mask
 from evproc.kernels.morphology import MorphologySettings, clean_mask
+from evproc.pipelines.ring_candidates import classify, component_frequency
 from evproc.pipelines.settings import RingSettings
 from evproc.pipelines.windows import build_table, empty_pose_row, iter_window_events, steps_us
 
@@ -82,6 +83,12 @@ def validate(settings: RingSettings, model: RingModel) -> None:
         raise PipelineError(f"ring.prior_normal_cam must be a non-zero 3-vector, got {s.prior_normal_cam!r}")
     if s.method not in ("conic", "papers"):
         raise PipelineError(f"ring.method must be 'conic' or 'papers', got {s.method!r}")
+    if not 0 < s.freq_tolerance < 0.5 or s.min_periods < 1 or s.min_burst_events < 1 or s.burst_us <= 0:
+        raise PipelineError(f"ring: freq_tolerance must be in (0, 0.5) and min_periods, min_burst_events, burst_us "
+                            f"> 0; got {s.freq_tolerance}, {s.min_periods}, {s.min_burst_events}, {s.burst_us}")
+    if not 0 < s.min_range_m < s.max_range_m or not 0 < s.hollow_radius < 1 or s.shape_sectors < 4:
+        raise PipelineError(f"ring: need 0 < min_range_m < max_range_m, 0 < hollow_radius < 1, shape_sectors >= 4; "
+                            f"got {s.min_range_m}, {s.max_range_m}, {s.hollow_radius}, {s.shape_sectors}")
     if not isinstance(s.midline_angles, int) or not (s.midline_angles == 0 or s.midline_angles >= 8):
         raise PipelineError(f"ring.midline_angles must be 0 or an integer >= 8, got {s.midline_angles!r}")
 
@@ -107,14 +114,27 @@ class RingDetection:
     n_events: int
     """Binary-frame counts summed over the ring pixels in the window."""
     blink_hz: float
-    """Mean blink rate of the ring pixels, f = N n / (2 W), Hz."""
+    """Blink frequency of the ring from its event times (burst-to-burst periods), Hz."""
 
 
-def detect_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> RingDetection | None:
-    """Band-pass -> clean-up -> largest component -> ring pixels and key points (None if none)."""
+@dataclass(frozen=True)
+class WindowRing:
+    """Everything one window's detection decided: the ring (or None) and every candidate."""
+
+    ring: RingDetection | None
+    """The ring, None when no candidate is valid (or its centre lies on a rejected one)."""
+    candidates: list
+    """All candidates (``evproc.pipelines.ring_candidates.Candidate``)."""
+    ring_index: int | None = None
+    """Index of the ring among the candidates."""
+
+
+def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> WindowRing:
+    """Band-pass -> clean-up -> components -> event-time frequency and ring shape -> the ring."""
     s, cam = settings, model.camera
     w, h = cam.width, cam.height
     window_us, _ = window_us_step(s)
+    none = WindowRing(None, [])
     chunk = pad_events(ev.t - t0_us, ev.x, ev.y, ev.p, min_size=s.min_bucket_events)
     counts = count_windows(chunk, CountSettings.from_frames(w, h, frame_us=s.frame_us, window_frames=s.window_frames,
                                                             n_windows=1, max_pixels=s.max_pixels, frame_binary=True))
@@ -125,7 +145,7 @@ def detect_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel
                                                               dilation_px=s.dilation_px)))[0]
     ids = np.flatnonzero(cleaned.reshape(-1)).astype(np.int32)
     if ids.size < s.min_area_px:
-        return None
+        return none
     size = bucket_size(ids.size, min_size=s.max_pixels)
     padded = np.full(size, w * h, np.int32)
     padded[:ids.size] = ids
@@ -133,29 +153,49 @@ def detect_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel
     labels = np.asarray(lab.labels)[:ids.size]
     stats = component_stats(padded, lab.labels, jnp.ones(size, jnp.int32), w, h, s.max_components)
     area = np.asarray(stats.area_px)
-    k = int(np.argmax(area))
-    if area[k] < s.min_area_px:
-        return None
-    in_ring = np.zeros(w * h, bool)
-    in_ring[ids[labels == k + 1]] = True
-    # Ring pixels: band-passed active pixels inside the cleaned ring component (dilation only joins them).
+    n_comp = int(min(int(lab.n_components), s.max_components))
+    # Each band-passed active pixel takes the label of the cleaned component it lies in (dilation
+    # only joins them); its events are the component's events.
+    comp_map = np.zeros(w * h, np.int32)
+    comp_map[ids] = labels
     act = np.asarray(counts.pixel_ids)
-    pas = np.asarray(passed)
-    sel = pas & (act < w * h)
-    sel[sel] = in_ring[act[sel]]
+    sel = np.asarray(passed) & (act < w * h)
     pix = act[sel]
+    pix_comp = comp_map[pix]
+    small = np.isin(pix_comp, np.flatnonzero(area < s.min_area_px) + 1)
+    inside = (pix_comp > 0) & ~small
+    pix, pix_comp = pix[inside], pix_comp[inside]
     if pix.size < 5:
-        return None
-    weights = np.asarray(counts.both[0])[sel].astype(np.float64)
-    x, y = (pix % w).astype(np.float64), (pix // w).astype(np.float64)
-    xy = np.stack([x, y], axis=1)
+        return none
+    pix_w = np.asarray(counts.both[0])[sel][inside].astype(np.float64)
+    passed_map = np.zeros(w * h, np.int32)
+    passed_map[pix] = pix_comp
+    ev_comp = passed_map[ev.y.astype(np.int64) * w + ev.x.astype(np.int64)]
+    freq, coherence = component_frequency(ev, t0_us, ev_comp, n_comp, s, model.freq_hz)
+    xy_all = np.stack([(pix % w).astype(np.float64), (pix // w).astype(np.float64)], axis=1)
+    f_px = float(np.asarray(cam.params)[0]) if cam.model != "omni" else cam.width / np.pi
+    cands, best = classify(xy_all, pix_comp, pix_w, {"bbox": np.asarray(stats.bbox)[:n_comp],
+                                                      "area_px": area[:n_comp]}, freq, coherence,
+                           np.asarray(dense)[0], s, f_px, model)
+    if best is None:
+        return WindowRing(None, cands)
+    ring = cands[best]
+    mine = np.isin(pix_comp, ring.members)
+    xy, weights = xy_all[mine], pix_w[mine]
+    x, y = xy[:, 0], xy[:, 1]
     # Extreme points with the kernels' tie-break (components.py): smaller other coordinate wins.
     left = xy[np.lexsort((y, x))[0]]
     right = xy[np.lexsort((y, -x))[0]]
     top = xy[np.lexsort((x, y))[0]]
     bottom = xy[np.lexsort((x, -y))[0]]
-    return RingDetection(xy, left, right, top, bottom, np.average(xy, axis=0, weights=weights), int(area[k]),
-                         int(weights.sum()), float(weights.mean() * 1e6 / (2 * window_us)))
+    det = RingDetection(xy, left, right, top, bottom, np.average(xy, axis=0, weights=weights), ring.area_px,
+                        int(weights.sum()), ring.freq_hz)
+    return WindowRing(det, cands, best)
+
+
+def detect_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> RingDetection | None:
+    """The ring of one window (None if no candidate is valid); see :func:`find_ring`."""
+    return find_ring(ev, t0_us, settings, model).ring
 
 
 def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: RingSettings,
@@ -169,12 +209,17 @@ def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: RingS
                                         step_us=step_us):
         row = empty_pose_row(t0, window_us)
         pose_rows.append(row)
-        det = detect_ring(ev, t0, settings, model) if len(ev) else None
+        found = find_ring(ev, t0, settings, model) if len(ev) else WindowRing(None, [])
+        # Every candidate is a blob row: the ring led_id 0, the rejected ones -1 (with their frequency).
+        for i, c in enumerate(found.candidates):
+            is_ring = i == found.ring_index
+            xy = found.ring.centroid_xy if is_ring else c.centroid_xy
+            blob_rows.append(dict(t_us=row["t_us"], window=t0 // step_us, cam=0, x_px=xy[0], y_px=xy[1],
+                                  area_px=c.area_px, n_events=c.n_events, freq_hz=c.freq_hz, snr=np.nan,
+                                  led_id=0 if is_ring else -1))
+        det = found.ring
         if det is None:
             continue
-        blob_rows.append(dict(t_us=row["t_us"], window=t0 // step_us, cam=0, x_px=det.centroid_xy[0],
-                              y_px=det.centroid_xy[1], area_px=det.area_px, n_events=det.n_events,
-                              freq_hz=det.blink_hz, snr=np.nan, led_id=0))
         pose = ring_pose(det, settings, model)
         if pose is not None:
             row.update(pose)

@@ -43,8 +43,9 @@ class RingSettings:
     """Lowest blink rate passed, Hz (papers' lower threshold around the 40 Hz ring)."""
     f_hi_hz: float = 55.0
     """Highest blink rate passed, Hz."""
-    median_px: int = 3
-    """Median filter side, px (0 skips; papers: median then dilation)."""
+    median_px: int = 0
+    """Median filter side, px (0 skips; papers: median then dilation, 3). Off by default: it erases the
+    1-2 px wide image of a far ring, and the candidates' event-time frequency rejects what it removed."""
     erosion_px: int = 0
     """Erosion side, px (0 skips)."""
     dilation_px: int = 5
@@ -65,6 +66,45 @@ class RingSettings:
     prior_normal_cam: tuple[float, float, float] = (0.0, -1.0, 0.0)
     """Expected ring normal in the camera frame (conic method's two-fold choice; default: ring level,
     camera upright), unit vector."""
+    freq_tolerance: float = 0.04
+    """Candidate frequency from event times: relative distance from the ring's still accepted, 1
+    (a 43 Hz beacon is 7.5 % from 40 Hz)."""
+    min_periods: int = 3
+    """Agreeing burst-to-burst periods a candidate needs to get a frequency, periods."""
+    min_coherence: float = 0.1
+    """Least |S(f)|^2 / n^2 of a candidate's signed events at the ring frequency (1 = square wave), 1."""
+    burst_us: int = 1_000
+    """Half-width of the time window that gathers one edge's events of a candidate, us."""
+    min_burst_events: int = 3
+    """Events of one candidate and polarity within +-burst_us for an event to count (not noise), events."""
+    min_freq_events: int = 4_096
+    """Smallest padded length of the candidates' events in the frequency stage, events."""
+    max_dot_events: int = 64
+    """A component too sparse for a frequency joins a ring candidate (a dot of a far ring) only with at
+    most this many events; a larger one that blinks at no steady rate is rejected, events."""
+    group_gap_px: float = 16.0
+    """Components at the ring frequency whose boxes are this close form one candidate (dots of a far ring), px."""
+    max_fit_residual: float = 0.3
+    """Largest RMS Sampson distance of a candidate's pixels to its ellipse over the major semi-axis, 1."""
+    fit_blur_px: float = 2.0
+    """Pixel quantisation and blur allowed on top of max_fit_residual (residual <= max_fit_residual +
+    fit_blur_px / semi-major axis: a far ring of 20 pixels fits no better), px."""
+    hollow_radius: float = 0.4
+    """Hollow test: the ellipse shrunk to this fraction of its size is the ring's hole, 1."""
+    max_hollow_fill: float = 0.25
+    """Largest fraction of band-passed pixels in the hole (a solid blob fills ~all of it), 1."""
+    min_hollow_px: float = 4.0
+    """The hollow test applies when the ellipse's minor semi-axis is at least this (a thin ring shows no hole), px."""
+    shape_sectors: int = 16
+    """Angular sectors of the fill test, sectors."""
+    min_sector_fill: float = 0.6
+    """Least fraction of angular sectors holding a candidate pixel, 1."""
+    min_radius_px: float = 3.0
+    """Smallest semi-major axis of a ring candidate, px."""
+    min_range_m: float = 0.5
+    """Nearest range the candidate's size may imply (known diameter), m."""
+    max_range_m: float = 100.0
+    """Farthest range the candidate's size may imply, m."""
 
 
 @dataclass(frozen=True)

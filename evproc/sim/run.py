@@ -21,6 +21,7 @@ from evproc.errors import OutputError
 from evproc.events import Events, Triggers
 from evproc.io.evt3_writer import Evt3Writer
 from evproc.kernels.camera import Camera
+from evproc.sim.distractors import distractor_events
 from evproc.sim.events import edge_keys, edges_to_events, sort_slice, threshold_map
 from evproc.sim.gnss import simulate_gnss, write_gnss
 from evproc.sim.marker import marker_to_dict, save_marker
@@ -96,6 +97,9 @@ def slice_events(scene: SceneSettings, traj: Trajectory, emitters: Emitters, cam
                                 hot_rate_hz=scene.noise.hot_rate_hz * scene.rate_scale)
     nz = noise_events(cam.seed, t0_us, t1_us, cam.camera.width, cam.camera.height, cam.thresholds, noise)
     parts.append((nz.t, nz.x, nz.y, nz.p))
+    dz = distractor_events(cam.seed, t0_us, t1_us, cam.camera.width, cam.camera.height, cam.thresholds,
+                           scene.distractors, scene.noise, scene.sensor)
+    parts.append((dz.t, dz.x, dz.y, dz.p))
     t, x, y, p = (np.concatenate([part[i] for part in parts]) for i in range(4))
     return Events(*sort_slice(t, x, y, p, t0_us, t1_us))
 

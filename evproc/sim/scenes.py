@@ -18,6 +18,7 @@ import numpy as np
 from evproc.errors import SimulationError
 from evproc.kernels.camera import Camera
 from evproc.sim import SCENES
+from evproc.sim.distractors import Beacon, DistractorSettings, Lamp, Mover
 from evproc.sim.events import SensorSettings
 from evproc.sim.gnss import GnssSettings
 from evproc.sim.marker import Led, Marker, Ring
@@ -83,6 +84,8 @@ class SceneSettings:
     """Event pixel model."""
     noise: NoiseSettings = field(default_factory=NoiseSettings)
     """Noise and distractors."""
+    distractors: DistractorSettings = field(default_factory=DistractorSettings)
+    """Blinking lights that are not the marker: lamps, beacons, moving strobes (none by default)."""
     gnss: GnssSettings = field(default_factory=GnssSettings)
     """GNSS receiver and geodetic origin."""
     duration_s: float = 2.0
@@ -158,11 +161,26 @@ def x500_marker(freqs_hz: tuple[float, ...] = (4000.0, 2000.0, 4000.0 / 3.0, 100
     return Marker(type="leds", name="x500-uvdar", leds=tuple(leds))
 
 
-def ring_marker(diameter_m: float = 0.61, freq_hz: float = 40.0, n_leds: int = 24) -> Marker:
-    """The ring-marker papers' 0.61 m (2 ft) LED ring about the airframe, blinking at 40 Hz."""
+def ring_marker(diameter_m: float = 0.61, freq_hz: float = 40.0, n_leds: int = 96) -> Marker:
+    """The ring-marker papers' 0.61 m (2 ft) LED ring about the airframe, blinking at 40 Hz.
+
+    96 discrete LEDs (a common strip density, 2 cm apart): far away each is an unresolved, dim
+    point, so the ring's image breaks into separate dots where only the brightest pixels fire.
+    """
     return Marker(type="ring", name="ring-0.61m",
                   ring=Ring(diameter_m=diameter_m, center_m=np.zeros(3), normal=np.array([0.0, 0.0, 1.0]),
                             freq_hz=freq_hz, duty=0.5, n_leds=n_leds))
+
+
+RING_DISTRACTORS = DistractorSettings(
+    lamps=(Lamp((0.3, 0.15), 100.0, sigma_px=0.7), Lamp((0.62, 0.3), 100.0, sigma_px=2.0),
+           Lamp((0.1, 0.6), 120.0, sigma_px=1.2), Lamp((0.9, 0.75), 100.0, sigma_px=4.0)),
+    beacons=(Beacon((0.7, 0.55), 43.0),),
+    movers=(Mover((0.05, 0.35), (0.95, 0.45), move_hz=0.2, freq_hz=33.0),),
+)
+"""The ring scene's lights that are not the ring (issue 16): 100/120 Hz mains lamps of 2-12 px
+(besides the noise's 120 Hz lamp), a static beacon at 43 Hz near the ring's 40 Hz, and a strobe at
+33 Hz crossing the view."""
 
 
 def make_scene(name: str, **overrides) -> SceneSettings:
@@ -179,6 +197,7 @@ def make_scene(name: str, **overrides) -> SceneSettings:
             sensor=SensorSettings(tau_bg_us=1500.0),
             optics=OpticsSettings(reflectance=0.0, psf_sigma_px=1.0),
             noise=NoiseSettings(lamp_freq_hz=120.0),
+            distractors=RING_DISTRACTORS,
             gt_rate_hz=200.0,
         )
     elif name == "stereo":

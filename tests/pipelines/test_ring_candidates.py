@@ -1,0 +1,134 @@
+"""Ring candidates among distractors, on events written here from the sources' edges (no simulator).
+
+A source is a set of pixels and a blink law: a square wave (ring, beacon, strobe) fires a burst of
+ON events at each rising edge and of OFF events at each falling edge; a mains lamp fires ON events
+through the rising half of its cosine and OFF events through the falling half.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evproc.events import Events
+from evproc.kernels.camera import Camera
+from evproc.pipelines.ring import RingModel, find_ring
+from evproc.pipelines.ring_candidates import REJECTED_FREQUENCY, REJECTED_SHAPE, RING, component_frequency
+from evproc.pipelines.settings import RingSettings
+
+W, H, F_PX = 320, 240, 300.0
+WINDOW_US = 80_000
+
+
+def _camera():
+    return Camera("pinhole-radtan", W, H, np.array([F_PX, F_PX, (W - 1) / 2, (H - 1) / 2, 0, 0, 0, 0, 0.0]))
+
+
+def _model():
+    return RingModel(camera=_camera(), diameter_m=0.61, freq_hz=40.0, normal_body=np.array([0, 0, 1.0]),
+                     center_body_m=np.zeros(3))
+
+
+def _square(rng, xy, freq_hz, phase=0.3, per_edge=2):
+    """Events of pixels xy (n, 2) blinking as a square wave over one window."""
+    period = 1e6 / freq_hz
+    edges = (np.arange(-1, WINDOW_US / period * 2 + 1) + phase) * period / 2
+    t, x, y, p = [], [], [], []
+    for k, te in enumerate(edges):
+        jit = rng.exponential(300.0, (len(xy), per_edge)).cumsum(axis=1)
+        t.append((te + jit).ravel())
+        x.append(np.repeat(xy[:, 0], per_edge))
+        y.append(np.repeat(xy[:, 1], per_edge))
+        p.append(np.full(len(xy) * per_edge, int(round(k + 2 * phase)) % 2))
+    return [np.concatenate(a) for a in (t, x, y, p)]
+
+
+def _lamp(rng, xy, freq_hz, levels=4):
+    """Mains lamp: ON events at the level crossings of the rising half-cosine, OFF on the falling one."""
+    period = 1e6 / freq_hz
+    t, x, y, p = [], [], [], []
+    for k in range(-1, int(WINDOW_US / period) + 2):
+        for j in range(1, levels + 1):
+            phi = np.arccos(1 - 2 * j / (levels + 1)) / (2 * np.pi)
+            for ph, pol in ((1 - phi, 1), (phi, 0)):
+                t.append((k + ph) * period + rng.normal(0, 30.0, len(xy)))
+                x.append(xy[:, 0])
+                y.append(xy[:, 1])
+                p.append(np.full(len(xy), pol))
+    return [np.concatenate(a) for a in (t, x, y, p)]
+
+
+def _disc(cx, cy, r):
+    ys, xs = np.mgrid[0:H, 0:W]
+    m = (xs - cx) ** 2 + (ys - cy) ** 2 <= r * r
+    return np.stack([xs[m], ys[m]], 1)
+
+
+def _ring(cx, cy, a, b, width=1.5, dots=0):
+    ys, xs = np.mgrid[0:H, 0:W]
+    r = np.hypot((xs - cx) / a, (ys - cy) / b)
+    m = np.abs(r - 1) * b <= width
+    if dots:
+        ang = np.arctan2((ys - cy) / b, (xs - cx) / a)
+        m &= np.cos(ang * dots) > 0.3  # separate dots around the ring
+    return np.stack([xs[m], ys[m]], 1)
+
+
+def _events(rng, *sources):
+    parts = [s for s in sources]
+    t, x, y, p = (np.concatenate([s[i] for s in parts]) for i in range(4))
+    bg = rng.integers(0, W * H, 400)
+    t = np.concatenate([t, rng.uniform(0, WINDOW_US, 400)])
+    x, y = np.concatenate([x, bg % W]), np.concatenate([y, bg // W])
+    p = np.concatenate([p, rng.integers(0, 2, 400)])
+    keep = (t >= 0) & (t < WINDOW_US)
+    order = np.argsort(t[keep], kind="stable")
+    return Events.from_arrays(np.floor(t[keep][order]).astype(np.int64), x[keep][order], y[keep][order],
+                              p[keep][order])
+
+
+def _at(cands, x, y):
+    """The candidate whose box holds (x, y)."""
+    hits = [c for c in cands if c.bbox[0] <= x <= c.bbox[2] and c.bbox[1] <= y <= c.bbox[3]]
+    assert len(hits) == 1, hits
+    return hits[0]
+
+
+@pytest.mark.parametrize("dots", [0, 12])
+def test_ring_is_found_among_lamps_beacon_strobe_and_a_solid_blob(rng, dots):
+    ring_xy = _ring(200, 120, 40, 22, dots=dots)
+    ev = _events(rng, _square(rng, ring_xy, 40.0), _lamp(rng, _disc(60, 50, 6), 100.0),
+                 _lamp(rng, _disc(260, 40, 3), 120.0), _square(rng, _disc(60, 180, 4), 43.0, phase=0.1),
+                 _square(rng, _disc(120, 200, 3), 33.0), _square(rng, _disc(130, 60, 7), 40.0, phase=0.6))
+    found = find_ring(ev, 0, RingSettings(), _model())
+    assert found.ring is not None
+    ring = found.candidates[found.ring_index]
+    assert ring.verdict == RING and abs(ring.freq_hz - 40.0) < 0.4
+    np.testing.assert_allclose(found.ring.centroid_xy, [200, 120], atol=1.5)
+    if dots:
+        assert len(ring.members) >= 3  # the separate dots were grouped into one candidate
+    beacon = _at(found.candidates, 60, 180)
+    assert beacon.verdict == REJECTED_FREQUENCY and abs(beacon.freq_hz - 43.0) < 0.5
+    assert _at(found.candidates, 120, 200).verdict == REJECTED_FREQUENCY
+    # A solid blob at the ring frequency is not hollow.
+    assert _at(found.candidates, 130, 60).verdict == REJECTED_SHAPE
+
+
+@pytest.mark.parametrize("freq_hz", [100.0, 120.0])
+def test_lamp_measures_its_mains_frequency_from_event_times(rng, freq_hz):
+    """The frequency stage on a lamp's events (with background noise on its pixels): 100/120 Hz."""
+    lamp_xy = _disc(150, 120, 6)
+    ev = _events(rng, _lamp(rng, lamp_xy, freq_hz))
+    on_lamp = np.isin(ev.y.astype(np.int64) * W + ev.x, lamp_xy[:, 1] * W + lamp_xy[:, 0])
+    freq, _ = component_frequency(ev, 0, on_lamp.astype(np.int32), 1, RingSettings(), 40.0)
+    assert abs(freq[0] - freq_hz) < 0.02 * freq_hz
+
+
+def test_ring_centred_on_a_rejected_beacon_gives_no_ring(rng):
+    ring_xy = _ring(160, 120, 40, 25)
+    ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, _disc(160, 120, 4), 43.0, phase=0.1))
+    found = find_ring(ev, 0, RingSettings(), _model())
+    assert any(c.verdict == RING for c in found.candidates) and found.ring is None
+    # Away from the beacon the same ring is reported.
+    ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, _disc(40, 30, 4), 43.0, phase=0.1))
+    assert find_ring(ev, 0, RingSettings(), _model()).ring is not None
