@@ -2,7 +2,8 @@
 
 For points x_i and the conic Q of an ellipse fitted to them (Fitzgibbon, ``ring_conic.fit_ellipse``):
 1. residual: RMS Sampson distance ``|h^T Q h| / |grad(h^T Q h)|`` (h = (x, y, 1); the first-order
-   geometric distance to the conic, Sampson 1982 / Hartley & Zisserman eq. 4.11), divided by the
+   geometric distance to the conic, Sampson 1982 / Hartley & Zisserman eq. 4.11), each clipped at
+   the minor semi-axis, divided by the
    major semi-axis, so near and far rings compare on one scale (the minor axis would not: a ring
    seen edge-on is thin, and the band's width, motion blur included, is not);
 2. hollow (``inner_coverage``): of the pixels inside the ellipse shrunk to ``inner_radius`` of its
@@ -62,7 +63,9 @@ def ring_shape(points: Array, mask: Array, conic: Array, *, n_sectors: int = 16)
     n = jnp.maximum(jnp.sum(w, -1), 1.0)
     centre, axes, angle = ellipse_parameters(conic)
     major, minor = axes[..., 0], axes[..., 1]
-    d = sampson_distance(points, conic)
+    # Inside a thin ellipse the conic's gradient vanishes towards the centre and the first-order
+    # distance blows up; no point inside lies farther than the minor semi-axis from the ellipse.
+    d = jnp.minimum(sampson_distance(points, conic), minor[..., None])
     residual = jnp.sqrt(jnp.sum(w * d * d, -1) / n) / major
     u, v = _unit_coordinates(points, centre, axes, angle)
     sector = jnp.floor((jnp.arctan2(v, u) + jnp.pi) / (2 * jnp.pi) * n_sectors).astype(jnp.int32) % n_sectors

@@ -19,7 +19,7 @@ measured again at event resolution, and the survivors are scored as rings:
 3. shape (``kernels.ring_score``): an ellipse fitted to the group's pixels must fit them (RMS
    Sampson distance over the major semi-axis), be hollow (few band-passed pixels inside the
    ellipse shrunk to ``hollow_radius``; checked when the minor semi-axis is at least
-   ``min_hollow_px``, where a hole can show) and fill most angular sectors, and its size must
+   ``min_hollow_px`` and ``min_hollow_aspect`` of the major one, where a hole can show) and fill most angular sectors, and its size must
    put the ring of the known diameter between ``min_range_m`` and ``max_range_m``;
 4. the ring is the valid candidate with the most events. If its ellipse centre lies on a
    rejected component (e.g. the ring passes over a lamp), the window gives no ring: its pixels
@@ -144,7 +144,7 @@ def shape_ok(xy: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: f
         return False
     if float(sh.residual) > s.max_fit_residual + s.fit_blur_px / major or float(sh.fill) < s.min_sector_fill:
         return False
-    if minor < s.min_hollow_px:
+    if minor < s.min_hollow_px or minor < s.min_hollow_aspect * major:
         return True
     # The pixels of the shrunk ellipse's bounding box, padded to a bucket (a few compiled sizes).
     cx, cy = (float(c) for c in np.asarray(sh.centre))

@@ -95,6 +95,9 @@ class RingSettings:
     """Largest fraction of band-passed pixels in the hole (a solid blob fills ~all of it), 1."""
     min_hollow_px: float = 4.0
     """The hollow test applies when the ellipse's minor semi-axis is at least this (a thin ring shows no hole), px."""
+    min_hollow_aspect: float = 0.2
+    """... and its minor / major axis ratio at least this (a ring seen nearly edge-on hides its hole
+    behind its own band; a solid blob is round), 1."""
     shape_sectors: int = 16
     """Angular sectors of the fill test, sectors."""
     min_sector_fill: float = 0.6
