@@ -3,9 +3,13 @@
 Per window of ``window_frames`` binary event frames of ``frame_us`` (papers: 20 x 4 ms):
 1. temporal band-pass (Algorithm 1 lines 1-8): a pixel with n events in W frames blinks at
    ``f = N n / (2 W)`` Hz; keep pixels with ``f_lo_hz <= f <= f_hi_hz``;
-2. clean-up (Algorithm 1 lines 11-12, Sec. III-B): median filter, erosion, dilation, which also
-   closes the gaps between the ring's LEDs so the ring is one component;
-3. the largest component (8-connected) is the ring; its band-passed pixels are the ring pixels;
+2. pixel veto: a band-passed pixel whose own burst intervals (``pixel_frequency``) give a steady
+   frequency off the ring's is dropped (a static beacon's pixels, so dilation cannot join them to
+   the ring's); clean-up (Algorithm 1 lines 11-12, Sec. III-B): median filter, erosion, dilation,
+   which also closes the gaps between the ring's LEDs;
+3. candidates (``evproc.pipelines.ring_candidates``): frequency from event times, grouping of
+   dots, ring shape; the valid one with most events is the ring (the papers took the largest
+   component); its band-passed pixels are the ring pixels;
 4. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
    roll/pitch by eq. (9)-(15) (``method: papers``), or an ellipse fitted to the ring pixels ->
    exact circle pose from the conic with the known diameter (``method: conic``), the two-fold
@@ -27,9 +31,11 @@ from evproc.kernels._static import bucket_size, pad_events
 from evproc.kernels.bandpass import BandpassSettings, band_pass
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
-from evproc.kernels.counting import CountSettings, count_windows, dense_mask
+from evproc.kernels.counting import CountSettings, count_windows, dense_mask, event_slots
+from evproc.kernels.frequency import pixel_frequency
 from evproc.kernels.morphology import MorphologySettings, clean_mask
-from evproc.pipelines.ring_candidates import classify, component_frequency
+from evproc.pipelines.ring_candidates import classify, component_frequency, interval_settings
+from evproc.pipelines.ring_pose import ellipse_conic
 from evproc.pipelines.settings import RingSettings
 from evproc.pipelines.windows import build_table, empty_pose_row, iter_window_events, steps_us
 
@@ -140,6 +146,13 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) 
                                                             n_windows=1, max_pixels=s.max_pixels, frame_binary=True))
     passed = band_pass(counts.both[0], window_us, BandpassSettings(f_lo_hz=s.f_lo_hz, f_hi_hz=s.f_hi_hz))
     passed = passed & counts.valid
+    # Pixel veto: a band-passed pixel whose own burst intervals give a steady frequency off the
+    # ring's (a static beacon's, a lamp's) is dropped before the dilation can join it to the ring.
+    slot = event_slots(chunk, counts.pixel_ids, w, h)
+    pix_f, _ = pixel_frequency(chunk, slot, interval_settings(s, model.freq_hz, 2.0), max_pixels=s.max_pixels)
+    off_freq = (pix_f > 0) & (jnp.abs(pix_f - model.freq_hz) > s.freq_tolerance * model.freq_hz)
+    passed = passed & ~off_freq
+    vetoed = np.asarray(dense_mask((off_freq & counts.valid)[None], counts.pixel_ids, w, h))[0]
     dense = dense_mask(passed[None], counts.pixel_ids, w, h)
     cleaned = np.asarray(clean_mask(dense, MorphologySettings(median_px=s.median_px, erosion_px=s.erosion_px,
                                                               dilation_px=s.dilation_px)))[0]
@@ -180,6 +193,12 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) 
     if best is None:
         return WindowRing(None, cands)
     ring = cands[best]
+    # A ring centred on vetoed pixels (a beacon behind the ring) gives no ring, as on a rejected candidate.
+    q = ellipse_conic(xy_all[np.isin(pix_comp, ring.members)])
+    if q is not None:
+        cx, cy = np.round(np.linalg.solve(q[:2, :2], -q[:2, 2])).astype(int)
+        if vetoed[max(cy - 1, 0):cy + 2, max(cx - 1, 0):cx + 2].any():
+            return WindowRing(None, cands)
     mine = np.isin(pix_comp, ring.members)
     xy, weights = xy_all[mine], pix_w[mine]
     x, y = xy[:, 0], xy[:, 1]

@@ -87,6 +87,11 @@ def _events(rng, *sources):
                               p[keep][order])
 
 
+def _near(cands, x, y):
+    """The candidates whose box holds (x, y)."""
+    return [c for c in cands if c.bbox[0] <= x <= c.bbox[2] and c.bbox[1] <= y <= c.bbox[3]]
+
+
 def _at(cands, x, y):
     """The candidate whose box holds (x, y)."""
     hits = [c for c in cands if c.bbox[0] <= x <= c.bbox[2] and c.bbox[1] <= y <= c.bbox[3]]
@@ -107,9 +112,11 @@ def test_ring_is_found_among_lamps_beacon_strobe_and_a_solid_blob(rng, dots):
     np.testing.assert_allclose(found.ring.centroid_xy, [200, 120], atol=1.5)
     if dots:
         assert len(ring.members) >= 3  # the separate dots were grouped into one candidate
-    beacon = _at(found.candidates, 60, 180)
-    assert beacon.verdict == REJECTED_FREQUENCY and abs(beacon.freq_hz - 43.0) < 0.5
-    assert _at(found.candidates, 120, 200).verdict == REJECTED_FREQUENCY
+    # The beacon and the strobe: their pixels are vetoed by their own frequency (what is left of
+    # them is too sparse to measure), or their candidate is rejected by its measured one.
+    for x, y, f in ((60, 180, 43.0), (120, 200, 33.0)):
+        for c in _near(found.candidates, x, y):
+            assert c.verdict != RING and (c.verdict != REJECTED_FREQUENCY or abs(c.freq_hz - f) < 0.5)
     # A solid blob at the ring frequency is not hollow.
     assert _at(found.candidates, 130, 60).verdict == REJECTED_SHAPE
 
@@ -128,7 +135,7 @@ def test_ring_centred_on_a_rejected_beacon_gives_no_ring(rng):
     ring_xy = _ring(160, 120, 40, 25)
     ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, _disc(160, 120, 4), 43.0, phase=0.1))
     found = find_ring(ev, 0, RingSettings(), _model())
-    assert any(c.verdict == RING for c in found.candidates) and found.ring is None
+    assert found.ring is None
     # Away from the beacon the same ring is reported.
     ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, _disc(40, 30, 4), 43.0, phase=0.1))
     assert find_ring(ev, 0, RingSettings(), _model()).ring is not None
