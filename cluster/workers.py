@@ -17,7 +17,7 @@ Why each setting (see docs/cluster.md):
   flat but maps and unmaps every array above 128 KiB, and the fresh pages' faults cost 28.7 s of
   kernel time in 130 s of CPU over 260 chunks (2.4 M faults per 40). With the fixed 32 / 64 MiB
   pair, the same chunks take 1.5 s of kernel time, 1.46x less wall time, and RSS stays flat at
-  506 MB after the first 26 chunks (docs/cluster.md). Each malloc arena keeps up to the trim
+  506 MB after the first 26 chunks (bench/RESULTS.md). Each malloc arena keeps up to the trim
   threshold of free memory, and glibc opens one per thread that allocates (executor, XLA pool,
   ...), so ``MALLOC_ARENA_MAX=2`` bounds what a worker holds back.
 - GPU: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` stops each worker grabbing 75 % of the device,
@@ -218,7 +218,7 @@ class PinCpus(WorkerPlugin):
     it (no XLA flag limits that); an unpinned worker took 1.47 CPU-ms per ms of wall time, its idle
     pool threads spinning on the other workers' cores. Pinned before its first JAX call, a worker's
     pool has its own CPUs only: on 2 cores, the detection program of a 20 ms EVK4 window costs
-    32.9 CPU-ms pinned against 39.6 unpinned (docs/cluster.md).
+    32.9 CPU-ms pinned against 39.6 unpinned (bench/RESULTS.md).
     """
 
     name = "evproc-pin-cpus"

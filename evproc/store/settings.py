@@ -12,7 +12,7 @@ STORE_VERSION = 1
 
 @dataclass(frozen=True)
 class StoreSettings:
-    """How events are chunked and compressed in a store (see docs/store.md for the measurements)."""
+    """How events are chunked and compressed in a store (docs/store.md: why; bench/RESULTS.md: the measurements)."""
 
     chunk_events: int = 2**20
     """Events per zarr chunk (1 Mi: 8 MiB of t, ~62 ms at the EVK4's 17 M events/s), events."""
