@@ -194,7 +194,8 @@ def from_mapping(cls, data: Any, where: str = "config", base: Path = Path(".")):
     except ConfigError:
         raise
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config: {where}: {exc}") from exc
+        msg = str(exc)  # a settings class may already name its section ("schedule: ...")
+        raise ConfigError(f"config: {msg}" if msg.startswith(f"{where}: ") else f"config: {where}: {msg}") from exc
 
 
 def run_config_from_dict(data: dict, base: Path) -> RunConfig:

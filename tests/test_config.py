@@ -93,3 +93,11 @@ def test_manifest_errors_name_the_run(tmp_path):
     data["runs"][1] = {"recording": "b.zarr", "output": "a"}
     with pytest.raises(ConfigError, match="same output folder"):
         load_manifest(_write(tmp_path, data, "m.yaml"))
+
+
+def test_a_settings_error_names_its_section_once(tmp_path):
+    path = _write(tmp_path, {**BASE, "schedule": {"scheduler": "foo"}})
+    with pytest.raises(ConfigError) as err:
+        load_run_config(path)
+    msg = str(err.value)
+    assert "config: schedule: scheduler address 'foo' has no scheme" in msg and "schedule: schedule:" not in msg
