@@ -27,7 +27,8 @@ PER_MUTANT_S=${MUTATION_TIMEOUT_S:-180}
 TARGETS='
 align|evproc/kernels/align.py|tests/kernels/test_align.py|
 stats|evproc/eval/stats.py|tests/eval/test_stats.py|
-nmea-checksum|evproc/gt/nmea.py|tests/gt/test_nmea_checksum.py tests/gt/test_nmea.py|_checked_sentences
+nmea-checksum|evproc/gt/nmea_scan.py|tests/gt/test_nmea_checksum.py tests/gt/test_nmea.py|_hex_value find_sentences
+clock-offset|evproc/eval/offset.py|tests/eval/test_offset_3d.py|
 triangulation|evproc/kernels/triangulation.py|tests/geometry/test_ring_tri.py -k triangulation|
 timealign|evproc/gt/timealign.py|tests/gt/test_timealign.py|
 evaluate-align|evproc/eval/align.py|tests/eval/test_align_parity.py tests/eval/test_evaluate.py|

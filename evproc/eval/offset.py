@@ -12,9 +12,11 @@ r = 0.999, 202 ms off, ATE 0.155 -> 0.586 m). The residual used here compares th
 applies (identity, or Umeyama SE(3)/Sim(3) solved at each ``d``), ``rho`` the squared distance on
 the coarse grid (as its median, robust to outlier poses) and a Huber loss for the refinement.
 
-1. Coarse: J on a ``grid_step_s`` grid over every lag where the ground truth covers at least
+1. Coarse: J on a ``grid_step_s`` grid (coarser for hours of log: at most ``max_coarse_lags``
+   lags, ``max_coarse_poses`` poses) over every lag where the ground truth covers at least
    ``min_overlap`` of the poses; the global minimum wins (not the cross-correlation's peak).
-2. Refine: bounded Brent minimisation of the Huber cost within one grid step, to ``refine_tol_s``.
+2. Refine: the Huber cost of every pose re-gridded about it, then bounded Brent minimisation
+   within one grid step, to ``refine_tol_s``.
 3. Uncertainty, Gauss-Newton on the inliers of (1) with the matched set fixed:
    sigma_d^2 = s^2 / sum_i ||dr_i/dd||^2, s^2 = sum_i ||r_i||^2 / (k n - 1) the residual variance
    per component (k = 3, or 1 for ranges), dr/dd by central differences (the ground truth is
@@ -33,7 +35,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from evproc.errors import EvaluationError
-from evproc.gt.timealign import OffsetEstimate
+from evproc.gt.timealign import OffsetEstimate, _brackets
 from evproc.gt.trajectory import Trajectory
 
 
@@ -45,6 +47,10 @@ class OffsetCheckSettings:
     """Step of the coarse residual grid, s."""
     min_overlap: float = 0.8
     """Fewest poses with ground truth at a lag, as a fraction of the poses."""
+    max_coarse_lags: int = 20_000
+    """The coarse grid's step grows past grid_step_s to keep at most this many lags (hours of GNSS log)."""
+    max_coarse_poses: int = 2_000
+    """The coarse grid scores at most this many poses, evenly spread over the flight."""
     refine_tol_s: float = 1e-4
     """Tolerance of the refined offset, s."""
     jacobian_step_s: float = 0.005
@@ -62,13 +68,10 @@ class OffsetCheckSettings:
 
 
 def _interp(gt: Trajectory, t_q: np.ndarray, max_gap_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ground-truth positions at ``t_q (*, N)`` -> ``(*, N, 3)`` and validity ``(*, N)`` (no gaps, no extrapolation)."""
-    t = gt.t_s
-    i = np.clip(np.searchsorted(t, t_q, side="right") - 1, 0, t.size - 2)
-    t0, t1 = t[i], t[i + 1]
-    valid = (t_q >= t[0]) & (t_q <= t[-1]) & (t1 - t0 <= max_gap_s)
-    frac = np.clip((t_q - t0) / (t1 - t0), 0.0, 1.0)[..., None]
-    return gt.positions[i] + frac * (gt.positions[i + 1] - gt.positions[i]), valid
+    """Ground-truth positions at ``t_q (*, N)`` -> ``(*, N, 3)`` and validity ``(*, N)``, by the same
+    brackets as :func:`evproc.gt.timealign.interpolate` (no gaps bridged, no extrapolation)."""
+    i, frac, outside, gap = _brackets(gt.t_s, t_q, max_gap_s)
+    return gt.positions[i] + frac[..., None] * (gt.positions[i + 1] - gt.positions[i]), ~outside & ~gap
 
 
 def _aligned(x: np.ndarray, y: np.ndarray, w: np.ndarray, align: str) -> np.ndarray:
@@ -123,16 +126,20 @@ class _Problem:
         return np.linalg.norm(r, axis=-1), valid
 
 
-def _coarse_cost(prob: _Problem, lags: np.ndarray, min_n: int) -> np.ndarray:
-    """Median squared pose error at each lag (NaN where fewer than ``min_n`` poses match)."""
+def _costs(prob: _Problem, lags: np.ndarray, min_n: int, huber_c: float | None = None) -> np.ndarray:
+    """Per lag: the median squared pose error, or with ``huber_c`` the summed Huber cost (NaN where
+    fewer than ``min_n`` poses match); in blocks of ~2 M pose-lag pairs."""
     out = np.full(lags.size, np.nan)
     block = max(1, 2_000_000 // max(prob.t_s.size, 1))
     for k0 in range(0, lags.size, block):
         e, valid = prob.errors(lags[k0:k0 + block])
-        e2 = np.where(valid, e * e, np.nan)
         ok = valid.sum(axis=1) >= min_n
-        if ok.any():
-            out[k0:k0 + block][ok] = np.nanmedian(e2[ok], axis=1)
+        if not ok.any():
+            continue
+        if huber_c is None:
+            out[k0:k0 + block][ok] = np.nanmedian(np.where(valid, e * e, np.nan)[ok], axis=1)
+        else:
+            out[k0:k0 + block][ok] = np.sum(np.where(valid, _huber(e, huber_c), 0.0), axis=1)[ok]
     return out
 
 
@@ -160,11 +167,16 @@ def refine_offset(coarse: OffsetEstimate, *, t_s: np.ndarray, positions: np.ndar
     if n < 3 or gt.t_s.size < 2:
         raise EvaluationError(f"clock offset: too few poses ({n}) or ground-truth samples ({gt.t_s.size})")
     prob = _Problem(t_s, positions, gt, align, range_only, max_gap_s)
-    lo, hi = gt.t_s[0] - t_s[0], gt.t_s[-1] - t_s[-1]
-    if not hi >= lo:
-        lo, hi = gt.t_s[0] - t_s[-1], gt.t_s[-1] - t_s[0]
-    lags = np.arange(lo, hi + 0.5 * s.grid_step_s, s.grid_step_s)
-    cost = _coarse_cost(prob, lags, min_n)
+    # Every lag with any overlap: a ground truth that starts after the first pose (or ends before
+    # the last) still covers min_overlap of them at the true offset.
+    lo, hi = gt.t_s[0] - t_s[-1], gt.t_s[-1] - t_s[0]
+    # Coarse: every lag, on at most max_coarse_poses poses and max_coarse_lags lags (an hours-long
+    # log against a short flight would otherwise cost poses x lags interpolations).
+    step = max(s.grid_step_s, (hi - lo) / s.max_coarse_lags)
+    lags = np.arange(lo, hi + 0.5 * step, step)
+    sub = np.unique(np.linspace(0, n - 1, min(n, s.max_coarse_poses)).astype(np.int64))
+    coarse_prob = _Problem(t_s[sub], positions[sub], gt, align, range_only, max_gap_s)
+    cost = _costs(coarse_prob, lags, max(3, int(np.ceil(s.min_overlap * sub.size))))
     if not np.isfinite(cost).any():
         raise EvaluationError(f"clock offset: the ground truth never covers {s.min_overlap:.0%} of the poses "
                               "at any offset; pass --clock-offset SECONDS")
@@ -178,14 +190,14 @@ def refine_offset(coarse: OffsetEstimate, *, t_s: np.ndarray, positions: np.ndar
         e, valid = prob.errors(np.array([d]), mask)
         return float(np.sum(_huber(e[valid], c)))
 
-    # The median and the Huber cost can disagree by a few steps: re-grid the Huber cost within
-    # +-exclusion_s / 2 (same valid set rules), then Brent within one step. Brent's tolerance is
-    # relative to |x|, so it searches the step about d_local, not the POSIX-sized offset itself.
-    near = d_grid + s.grid_step_s * np.arange(-int(0.5 * s.exclusion_s / s.grid_step_s),
-                                              int(0.5 * s.exclusion_s / s.grid_step_s) + 1)
-    e_near, v_near = prob.errors(near)
-    j_near = np.where(v_near.sum(axis=1) >= min_n, np.sum(np.where(v_near, _huber(e_near, c), 0.0), axis=1), np.inf)
-    d_local = float(near[int(np.argmin(j_near))])
+    # The median and the Huber cost can disagree by a few steps: re-grid the Huber cost on every
+    # pose at grid_step_s within +-exclusion_s / 2 (or two coarse steps, if wider), then Brent
+    # within one step. Brent's tolerance is relative to |x|, so it searches the step about
+    # d_local, not the POSIX-sized offset itself.
+    half = int(max(0.5 * s.exclusion_s, 2.0 * step) / s.grid_step_s)
+    near = d_grid + s.grid_step_s * np.arange(-half, half + 1)
+    j_near = _costs(prob, near, min_n, huber_c=c)
+    d_local = float(near[int(np.nanargmin(j_near))]) if np.isfinite(j_near).any() else d_grid
     res = minimize_scalar(lambda u: j(d_local + u), bounds=(-s.grid_step_s, s.grid_step_s), method="bounded",
                           options={"xatol": s.refine_tol_s})
     d_best = d_local + float(res.x)

@@ -132,3 +132,75 @@ def test_ground_truth_of_another_flight_is_refused_in_one_line(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert rc != 0 and len(err.splitlines()) == 1
     assert "ill-determined" in err and "--clock-offset" in err
+
+
+def test_hours_of_ground_truth_around_a_short_flight():
+    # A 2 h, 10 Hz GNSS-like log and a 60 s flight at 50 Hz: the coarse grid is capped
+    # (max_coarse_lags, max_coarse_poses), the refinement still uses every pose.
+    rng = np.random.default_rng(11)
+    # Chirped, so no stretch of the two hours repeats the flight (a periodic path would be ambiguous, and refused).
+    truth = lambda t: np.column_stack([6 * np.sin(0.4 * t + 2e-4 * t * t), 2 * np.sin(0.3 * np.sqrt(2) * t),  # noqa: E731
+                                       25 + 10 * np.sin(0.15 * np.pi / 3 * t)])
+    t_gt = OFFSET_S - 3600 + np.arange(0, 7200, 0.1)
+    gt = Trajectory(t_gt, truth(t_gt - OFFSET_S) + rng.normal(0, 0.02, (t_gt.size, 3)), None, "camera")
+    t = np.arange(0.5, 60.5, 0.02)
+    p = truth(t) + rng.normal(0, 0.1, (t.size, 3))
+    est = refine_offset(_xcorr(t, p, gt), t_s=t, positions=p, gt=gt)
+    assert abs(est.offset_s - OFFSET_S) < max(4 * est.sigma_s, 0.002)
+    assert est.n_samples == t.size
+
+
+def _sweep_truth(t):
+    return np.column_stack([6 * np.sin(0.4 * t + 2e-3 * t * t), 2 * np.sin(0.3 * np.sqrt(2) * t),
+                            25 + 10 * np.sin(0.15 * np.pi / 3 * t)])
+
+
+def test_ground_truth_starting_after_the_first_pose_is_matched():
+    # The log begins 3 s into a 40 s flight (it covers 92 % of the poses at the true offset).
+    rng = np.random.default_rng(12)
+    t_gt = OFFSET_S + np.arange(3.0, 60.0, 0.1)
+    gt = Trajectory(t_gt, _sweep_truth(t_gt - OFFSET_S), None, "camera")
+    t = np.arange(0.0, 40.0, 0.05)
+    p = _sweep_truth(t) + rng.normal(0, 0.1, (t.size, 3))
+    est = refine_offset(_xcorr(t, p, gt), t_s=t, positions=p, gt=gt)
+    assert abs(est.offset_s - OFFSET_S) < 4 * est.sigma_s
+    assert est.n_samples == int(np.sum(t + est.offset_s >= t_gt[0]))
+
+
+def test_gaps_in_the_ground_truth_are_not_bridged():
+    # A 2 s hole in the log: poses in it are left out, not compared with a straight line across it.
+    rng = np.random.default_rng(13)
+    t_gt = OFFSET_S + np.arange(-5.0, 50.0, 0.1)
+    t_gt = t_gt[(t_gt < OFFSET_S + 10) | (t_gt > OFFSET_S + 12)]
+    gt = Trajectory(t_gt, _sweep_truth(t_gt - OFFSET_S), None, "camera")
+    t = np.arange(0.5, 40.0, 0.05)
+    p = _sweep_truth(t) + rng.normal(0, 0.05, (t.size, 3))
+    est = refine_offset(_xcorr(t, p, gt), t_s=t, positions=p, gt=gt)
+    before, after = t_gt[t_gt < OFFSET_S + 10][-1], t_gt[t_gt > OFFSET_S + 12][0]
+    hole = (t + est.offset_s > before) & (t + est.offset_s < after)
+    assert est.n_samples == int(np.sum(~hole)) and abs(est.offset_s - OFFSET_S) < 4 * est.sigma_s
+
+
+def test_range_only_residual_recovers_the_offset():
+    # Observer attitude unknown: the ground truth is (0, 0, distance) and ranges are compared.
+    rng = np.random.default_rng(14)
+    t_gt = OFFSET_S + np.arange(-5.0, 50.0, 0.1)
+    d = np.linalg.norm(_sweep_truth(t_gt - OFFSET_S), axis=1)
+    gt = Trajectory(t_gt, np.column_stack([np.zeros_like(d), np.zeros_like(d), d]), None, "camera")
+    t = np.arange(0.5, 40.0, 0.05)
+    p = _sweep_truth(t) + rng.normal(0, 0.05, (t.size, 3))
+    est = refine_offset(_xcorr(t, p, gt), t_s=t, positions=p, gt=gt, range_only=True)
+    assert abs(est.offset_s - OFFSET_S) < 4 * est.sigma_s and est.sigma_s < 0.02
+    assert est.residual_rms_m < 0.1
+
+
+def test_a_small_precise_motion_is_accepted():
+    # Mocap-like: 2 cm sweeps seen with 1 mm noise; the scatter sum is far below 1 m^2 yet the fit is sharp.
+    rng = np.random.default_rng(15)
+    small = lambda t: 0.02 * _sweep_truth(t) * np.array([1.0, 1.0, 0.0]) + np.array([0.0, 0.0, 3.0])  # noqa: E731
+    t_gt = OFFSET_S + np.arange(-2.0, 25.0, 0.01)
+    gt = Trajectory(t_gt, small(t_gt - OFFSET_S), None, "camera")
+    t = np.arange(0.5, 20.0, 0.05)
+    p = small(t) + rng.normal(0, 0.001, (t.size, 3))
+    est = refine_offset(_xcorr(t, p, gt), t_s=t, positions=p, gt=gt)
+    assert abs(est.offset_s - OFFSET_S) < 4 * est.sigma_s and est.fit_corr > 0.9
