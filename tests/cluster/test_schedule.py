@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import functools
 import os
-import socket
 import subprocess
 import sys
 import textwrap
@@ -16,6 +15,7 @@ import numpy as np
 import pytest
 
 import chunkfns
+from loopback import loopback_cluster
 from evproc.cluster.partition import PartitionSettings, partition
 from evproc.cluster.schedule import ScheduleSettings, merge_tables, run_chunks
 from evproc.errors import ClusterError, StoreError
@@ -32,39 +32,11 @@ def _job(rng, n_chunks):
     return t, chunks
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def loopback_scheduler():
     """`dask scheduler` + two `dask worker` processes on 127.0.0.1, started like a user would."""
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    dask_cli = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    procs = [subprocess.Popen(dask_cli + ["--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    for _ in range(2):
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-             "--nworkers", "1", "--host", "127.0.0.1", "--no-dashboard"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    from distributed import Client
-    try:
-        with Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=90)
+    with loopback_cluster({**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}) as address:
         yield address
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
 
 
 def test_two_remote_workers_equal_in_process(rng, tmp_path, loopback_scheduler):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 
@@ -13,6 +12,7 @@ import cloudpickle
 import pytest
 
 import chunkfns
+from loopback import loopback_cluster
 from evproc.cluster.partition import PartitionSettings, partition
 from evproc.cluster.schedule import ScheduleSettings, merge_tables, run_chunks
 from evproc.cluster.workers import MALLOC_MMAP_THRESHOLD_B, summarize_compile_stats
@@ -20,41 +20,15 @@ from evproc.cluster.workers import MALLOC_MMAP_THRESHOLD_B, summarize_compile_st
 cloudpickle.register_pickle_by_value(chunkfns)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def bare_workers(tmp_path_factory):
     """`dask scheduler` + two `dask worker` processes on 127.0.0.1 started WITHOUT the documented
     exports (no thread limits, no malloc settings, no cache variables), as the issue's slow run."""
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
     drop = ("MALLOC_", "OMP_", "OPENBLAS_", "MKL_", "NUMBA_", "XLA_", "JAX_", "EVPROC_")
     env = {k: v for k, v in os.environ.items() if not k.startswith(drop)}
     env["PYTHONPATH"] = os.pathsep.join(sys.path)
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", str(port), "--no-dashboard"],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    for _ in range(2):
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--nworkers", "1",
-             "--host", "127.0.0.1", "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    from distributed import Client
-    try:
-        with Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=90)
+    with loopback_cluster(env) as address:
         yield address
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
 
 
 def test_remote_workers_get_the_environment_and_the_cache(tmp_path, bare_workers, monkeypatch):
