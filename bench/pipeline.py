@@ -97,7 +97,7 @@ def stage_times(ev, t0, s: ConstellationSettings, model) -> dict[str, float]:
     _, times["tone_bank"] = cpu(lambda: tone_bank(chunk, seg, led_f, M))
     _, times["blob_frequency"] = cpu(lambda: blob_frequency(chunk, seg, st.spectrum))
     batch = jax.tree.map(lambda a: a[None], chunk)
-    _, times["detection program"] = cpu(lambda: pipe._detect_batch(batch, led_f, st))
+    _, times["detection program"] = cpu(lambda: pipe._detect_batch(batch, led_f, st=st))
     return times
 
 

@@ -112,10 +112,22 @@ def jax_cache_environment() -> dict[str, str]:
     }
 
 
+def exported_programs_dir() -> Path | None:
+    """Folder of the exported pipeline programs (``evproc.programs``), beside the compilation cache:
+    ``<cache>-exported``; None when ``$EVPROC_EXPORTED_PROGRAMS`` is ``off`` (trace every process)."""
+    if os.environ.get("EVPROC_EXPORTED_PROGRAMS", "").lower() in ("off", "0", "false", "no"):
+        return None
+    cache = jax_cache_dir()
+    return cache.with_name(cache.name + "-exported")
+
+
 def enable_jax_cache() -> Path:
     """Turn the persistent compilation cache on in this process (in-process runs, and workers the
-    client did not start) and count its hits (:func:`compile_stats`)."""
+    client did not start), count its hits (:func:`compile_stats`), and run the pipelines' programs
+    from their exported copies (:func:`exported_programs_dir`)."""
     import jax
+
+    from evproc import programs
 
     cache = jax_cache_dir()
     if jax.config.jax_compilation_cache_dir != str(cache):
@@ -128,6 +140,11 @@ def enable_jax_cache() -> Path:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     watch_compiles()
+    exported = exported_programs_dir()
+    if exported is None:
+        programs.disable()
+    else:
+        programs.enable(exported)
     return cache
 
 
@@ -164,15 +181,25 @@ def compile_stats() -> dict[str, float | int]:
     """This process's compilation figures since :func:`watch_compiles`: ``requests`` and ``hits`` of
     the persistent cache (a request that misses is compiled and written), and the wall seconds spent
     tracing, lowering and compiling or loading programs (one thread: about their CPU time)."""
-    return {k: (round(v, 3) if k.endswith("_s") else int(v)) for k, v in _STATS.items()}
+    from evproc import programs
+
+    out = {k: (round(v, 3) if k.endswith("_s") else int(v)) for k, v in _STATS.items()}
+    return out | {f"exported_{k}": v for k, v in programs.stats().items()}
 
 
 def summarize_compile_stats(per_process: dict[str, dict]) -> dict[str, object]:
     """run.json's ``jax_compilation_cache`` entry: totals, hit rate, and each process's figures."""
     requests = sum(int(s.get("requests", 0)) for s in per_process.values())
     hits = sum(int(s.get("hits", 0)) for s in per_process.values())
+    exp_hits = sum(int(s.get("exported_hits", 0)) for s in per_process.values())
+    exp_asked = exp_hits + sum(int(s.get("exported_misses", 0)) + int(s.get("exported_fallbacks", 0))
+                               for s in per_process.values())
+    exported = exported_programs_dir()
     return {"dir": str(jax_cache_dir()), "requests": requests, "hits": hits,
-            "hit_rate": round(hits / requests, 4) if requests else None, "per_process": per_process}
+            "hit_rate": round(hits / requests, 4) if requests else None,
+            "exported_dir": str(exported) if exported else None, "exported_loads": exp_asked,
+            "exported_hits": exp_hits, "exported_hit_rate": round(exp_hits / exp_asked, 4) if exp_asked else None,
+            "per_process": per_process}
 
 
 def limit_heap_growth() -> bool:

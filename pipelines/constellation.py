@@ -23,7 +23,6 @@ program over a (windows, events) layout; Python only touches the small per-blob 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +36,7 @@ from evproc.kernels.components import LabelSettings, component_stats, label_pixe
 from evproc.kernels.counting import CountSettings, count_windows, event_slots
 from evproc.kernels.frequency import IntervalSettings, SpectrumSettings, blob_frequency, pixel_frequency, tone_bank
 from evproc.pipelines.pose import solve_constellation
+from evproc.pipelines.programs import program
 from evproc.pipelines.settings import ConstellationSettings
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_OVERFLOW
 from evproc.pipelines.windows import build_table, empty_pose_row, iter_window_events, steps_us
@@ -114,7 +114,7 @@ def _stages(settings: ConstellationSettings, model: ConstellationModel, max_pixe
     )
 
 
-@partial(jax.jit, static_argnames=("width", "height", "min_samples", "prefilter"))
+@program(static_argnames=("width", "height", "min_samples", "prefilter"))
 def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, prefilter: bool):
     """Which of (N,) padded events (first n real) sit on a pixel that can pass ``pixel_frequency``.
 
@@ -182,7 +182,7 @@ def _plan(ev: Events, s: ConstellationSettings, width: int, height: int, prefilt
     return ev, bucket_size(int(n_pixels), min_size=s.max_pixels)
 
 
-@partial(jax.jit, static_argnames=("st",))
+@program(static_argnames=("st",))
 def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str, jax.Array]:
     """Detection stages 1-3 on (W, N) padded windows in one program; (W, M) per-blob results."""
     w, h, P, M = st.count.width, st.count.height, st.count.max_pixels, st.label.max_components
@@ -235,7 +235,7 @@ def detect_blobs_batch(windows: list[tuple[Events, int]], settings: Constellatio
             padded = [pad_events(ev.t - t0, ev.x, ev.y, ev.p, size=size) for ev, _, t0 in (plans[k] for k in batch)]
             padded += [pad_events(*(np.zeros(0, np.int32),) * 4, size=size)] * (rows - len(batch))
             chunks = jax.tree.map(lambda *a: np.stack(a), *padded)
-            res = jax.device_get(_detect_batch(chunks, led_f, st))
+            res = jax.device_get(_detect_batch(chunks, led_f, st=st))
             for row, k in enumerate(batch):
                 out[k] = _window_blobs({name: a[row] for name, a in res.items()}, s, model)
     return out

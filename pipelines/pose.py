@@ -24,6 +24,7 @@ from evproc.kernels import so3
 from evproc.kernels.camera import Camera, project, unproject
 from evproc.kernels.p3p import p3p
 from evproc.kernels.pnp import PnpSettings, refine_one
+from evproc.pipelines.programs import program
 from evproc.pipelines.settings import PoseSettings
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS
 
@@ -99,7 +100,7 @@ def refine_pose(R, t, bearings, points, iterations: int) -> tuple[np.ndarray, np
 _refine_jit = jax.jit(_refine, static_argnames=("iterations",))
 
 
-@partial(jax.jit, static_argnames=("iterations",))
+@program(static_argnames=("iterations",))
 def _solve(camera: Camera, pixels, points, normals, used, min_facing_cos, max_residual_px, ambiguity_ratio, *,
            iterations: int):
     """The whole of :func:`solve_constellation` as one program over N padded LEDs, ``used`` (N,)

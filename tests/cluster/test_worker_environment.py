@@ -75,6 +75,38 @@ def test_second_process_hits_the_persistent_cache(tmp_path):
     assert summarize_compile_stats({"in-process": second})["hit_rate"] == 1.0
 
 
+_POSE = """
+import json
+import numpy as np
+from evproc.cluster.workers import compile_stats, enable_jax_cache
+enable_jax_cache()
+from evproc.kernels.camera import Camera
+from evproc.pipelines.pose import solve_constellation
+from evproc.pipelines.settings import PoseSettings
+cam = Camera("pinhole-radtan", 640, 480, np.array([500.0, 500.0, 320.0, 240.0, 0, 0, 0, 0, 0]))
+pts = np.array([[0.3, 0, 0], [0, 0.3, 0], [-0.3, 0, 0], [0, -0.3, 0.05]])
+uv = pts[:, :2] / (pts[:, 2:] + 5.0) * 500.0 + [320.0, 240.0]
+pose = solve_constellation(cam, uv, pts, np.tile([0.0, 0.0, -1.0], (4, 1)), PoseSettings(), pad_to=8)
+print(json.dumps({**compile_stats(), "t": None if pose is None else pose.t_cam_body.tolist()}))
+"""
+
+
+def test_second_process_loads_the_exported_pose_program(tmp_path):
+    env = {**os.environ, "EVPROC_JAX_CACHE": str(tmp_path / "cache")}
+    env.pop("EVPROC_EXPORTED_PROGRAMS", None)
+    first, second = (json.loads(subprocess.run([sys.executable, "-c", _POSE], env=env, check=True,
+                                               capture_output=True, text=True).stdout) for _ in range(2))
+    assert first["exported_misses"] == 1 and first["exported_hits"] == 0
+    assert second["exported_hits"] == 1 and second["exported_misses"] == 0
+    assert first["t"] is not None and second["t"] == first["t"]
+    assert list((tmp_path / "cache-exported").glob("solve-*.jaxexp"))
+    summary = summarize_compile_stats({"in-process": second})
+    assert summary["exported_hit_rate"] == 1.0 and summary["hit_rate"] == 1.0
+    off = json.loads(subprocess.run([sys.executable, "-c", _POSE], env={**env, "EVPROC_EXPORTED_PROGRAMS": "off"},
+                                    check=True, capture_output=True, text=True).stdout)
+    assert "exported_hits" not in off and off["t"] == first["t"]
+
+
 _LATE = """
 import json, os
 os.environ["OPENBLAS_NUM_THREADS"] = "4"
