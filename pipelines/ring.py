@@ -7,8 +7,9 @@ Per window of ``window_frames`` binary event frames of ``frame_us`` (papers: 20 
    frequency off the ring's is dropped (a static beacon's pixels, so dilation cannot join them to
    the ring's); clean-up (Algorithm 1 lines 11-12, Sec. III-B): median filter, erosion, dilation,
    which also closes the gaps between the ring's LEDs;
-3. candidates (``evproc.pipelines.ring_candidates``): frequency from event times, grouping of
-   dots, ring shape; the valid one with most events is the ring (the papers took the largest
+3. candidates (``evproc.pipelines.ring_candidates``): frequency from event times (a component
+   that measures none, e.g. a ring passing over a beacon, again from its pixels at the ring's
+   rate: ``remeasure_mixed``), grouping of dots, ring shape; the valid one with most events is the ring (the papers took the largest
    component); its band-passed pixels are the ring pixels;
 4. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
    roll/pitch by eq. (9)-(15) (``method: papers``), or an ellipse fitted to the ring pixels ->
@@ -135,6 +136,32 @@ class WindowRing:
     """Index of the ring among the candidates."""
 
 
+def remeasure_mixed(ev: Events, t0_us: int, ev_pix: np.ndarray, ev_comp: np.ndarray, freq: np.ndarray,
+                    coherence: np.ndarray, passed_map: np.ndarray, pix: np.ndarray, pix_comp: np.ndarray,
+                    pix_w: np.ndarray, pix_freq: np.ndarray, settings: RingSettings,
+                    freq_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frequency and coherence of components whose events gave no frequency, again from only their
+    pixels at the ring frequency, where those hold most of the component's events.
+
+    A ring passing over a static beacon takes in the pixels where both fire (their bursts interleave,
+    so neither the pixel veto nor the component's burst periods see a steady rate): the component
+    measures no frequency and was rejected (the ring scene's first window at 3 m). Its own pixels,
+    away from the beacon, still blink at the ring's rate.
+    """
+    s = settings
+    n_ev = np.bincount(pix_comp, weights=pix_w, minlength=freq.size + 1)[1:]
+    on_pix = np.abs(pix_freq - freq_hz) <= s.freq_tolerance * freq_hz
+    on_ev = np.bincount(pix_comp[on_pix], weights=pix_w[on_pix], minlength=freq.size + 1)[1:]
+    mixed = (freq == 0) & (n_ev > s.max_dot_events) & (on_ev * 2 > n_ev)
+    if not mixed.any():
+        return freq, coherence
+    ring_pixel = np.zeros(passed_map.size, bool)
+    ring_pixel[pix[on_pix & mixed[pix_comp - 1]]] = True
+    comp = np.where(ring_pixel[ev_pix], ev_comp, 0)
+    f2, c2 = component_frequency(ev, t0_us, comp, freq.size, s, freq_hz)
+    return np.where(mixed, f2, freq), np.where(mixed, c2, coherence)
+
+
 def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> WindowRing:
     """Band-pass -> clean-up -> components -> event-time frequency and ring shape -> the ring."""
     s, cam = settings, model.camera
@@ -183,8 +210,11 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) 
     pix_w = np.asarray(counts.both[0])[sel][inside].astype(np.float64)
     passed_map = np.zeros(w * h, np.int32)
     passed_map[pix] = pix_comp
-    ev_comp = passed_map[ev.y.astype(np.int64) * w + ev.x.astype(np.int64)]
+    ev_pix = ev.y.astype(np.int64) * w + ev.x.astype(np.int64)
+    ev_comp = passed_map[ev_pix]
     freq, coherence = component_frequency(ev, t0_us, ev_comp, n_comp, s, model.freq_hz)
+    freq, coherence = remeasure_mixed(ev, t0_us, ev_pix, ev_comp, freq, coherence, passed_map, pix, pix_comp, pix_w,
+                                      np.asarray(pix_f)[sel][inside], s, model.freq_hz)
     xy_all = np.stack([(pix % w).astype(np.float64), (pix // w).astype(np.float64)], axis=1)
     f_px = float(np.asarray(cam.params)[0]) if cam.model != "omni" else cam.width / np.pi
     cands, best = classify(xy_all, pix_comp, pix_w, {"bbox": np.asarray(stats.bbox)[:n_comp],
