@@ -9,8 +9,8 @@ Per window of ``window_frames`` binary event frames of ``frame_us`` (papers: 20 
    which also closes the gaps between the ring's LEDs;
 3. candidates (``evproc.pipelines.ring_candidates``): frequency from event times (a component
    that measures none, e.g. a ring passing over a beacon, again from its pixels at the ring's
-   rate: ``remeasure_mixed``), grouping of dots, ring shape; the valid one with most events is the ring (the papers took the largest
-   component); its band-passed pixels are the ring pixels;
+   rate: ``remeasure_mixed``), grouping of dots, ring shape; the valid one with most events is
+   the ring (the papers took the largest component); its band-passed pixels are the ring pixels;
 4. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
    roll/pitch by eq. (9)-(15) (``method: papers``), or an ellipse fitted to the ring pixels ->
    exact circle pose from the conic with the known diameter (``method: conic``), the two-fold
@@ -162,8 +162,12 @@ def remeasure_mixed(ev: Events, t0_us: int, ev_pix: np.ndarray, ev_comp: np.ndar
     return np.where(mixed, f2, freq), np.where(mixed, c2, coherence)
 
 
-def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> WindowRing:
-    """Band-pass -> clean-up -> components -> event-time frequency and ring shape -> the ring."""
+def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
+              previous_xy: np.ndarray | None = None) -> WindowRing:
+    """Band-pass -> clean-up -> components -> event-time frequency and ring shape -> the ring.
+
+    ``previous_xy``: the previous window's ring centroid (px), or None after a window without a ring
+    (then the valid candidate with most events is taken: re-acquisition)."""
     s, cam = settings, model.camera
     w, h = cam.width, cam.height
     window_us, _ = window_us_step(s)
@@ -219,7 +223,7 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) 
     f_px = float(np.asarray(cam.params)[0]) if cam.model != "omni" else cam.width / np.pi
     cands, best = classify(xy_all, pix_comp, pix_w, {"bbox": np.asarray(stats.bbox)[:n_comp],
                                                       "area_px": area[:n_comp]}, freq, coherence,
-                           np.asarray(dense)[0], s, f_px, model)
+                           np.asarray(dense)[0], s, f_px, model, previous_xy)
     if best is None:
         return WindowRing(None, cands)
     ring = cands[best]
@@ -254,11 +258,13 @@ def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: RingS
 
     window_us, step_us = window_us_step(settings)
     pose_rows, blob_rows = [], []
+    previous_xy = None
     for _, t0, ev in iter_window_events(events, t0_us=t0_us, n_windows=n_windows, window_us=window_us,
                                         step_us=step_us):
         row = empty_pose_row(t0, window_us)
         pose_rows.append(row)
-        found = find_ring(ev, t0, settings, model) if len(ev) else WindowRing(None, [])
+        found = find_ring(ev, t0, settings, model, previous_xy) if len(ev) else WindowRing(None, [])
+        previous_xy = found.ring.centroid_xy if found.ring is not None else None
         # Every candidate is a blob row: the ring led_id 0, the rejected ones -1 (with their frequency).
         for i, c in enumerate(found.candidates):
             is_ring = i == found.ring_index

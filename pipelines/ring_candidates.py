@@ -21,7 +21,8 @@ measured again at event resolution, and the survivors are scored as rings:
    ellipse shrunk to ``hollow_radius``; checked when the minor semi-axis is at least
    ``min_hollow_px`` and ``min_hollow_aspect`` of the major one, where a hole can show) and fill most angular sectors, and its size must
    put the ring of the known diameter between ``min_range_m`` and ``max_range_m``;
-4. the ring is the valid candidate with the most events. If its ellipse centre lies on a
+4. the ring is the valid candidate with the most events (or the one nearest the previous window's
+   ring, within ``track_gate_px``). If its ellipse centre lies on a
    rejected component (e.g. the ring passes over a lamp), the window gives no ring: its pixels
    may be mixed with the lamp's.
 """
@@ -167,8 +168,12 @@ def shape_ok(xy: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: f
 
 def classify(pix_xy: np.ndarray, pix_comp: np.ndarray, pix_w: np.ndarray, stats: dict, freq: np.ndarray,
              coherence: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: float,
-             model) -> tuple[list[Candidate], int | None]:
+             model, previous_xy: np.ndarray | None = None) -> tuple[list[Candidate], int | None]:
     """Candidates of one window and the index of the ring among them (None: no valid ring).
+
+    The ring is the valid candidate with most events, or, given the previous window's ring centre
+    ``previous_xy`` (2,) px, the valid one nearest it within ``track_gate_px`` where there is one
+    (the ring stays the one tracked while a larger valid look-alike is in view).
 
     pix_xy (n, 2), pix_comp (n,) 1-based label, pix_w (n,) counts of the band-passed pixels in
     components; stats: numpy arrays of ``component_stats`` (area_px, bbox); freq, coherence (K,);
@@ -209,6 +214,11 @@ def classify(pix_xy: np.ndarray, pix_comp: np.ndarray, pix_w: np.ndarray, stats:
             best, best_events = len(out) - 1, out[-1].n_events
         elif not ok:
             rejected.append(len(out) - 1)
+    if best is not None and previous_xy is not None and s.track_gate_px > 0:
+        valid = [i for i, c in enumerate(out) if c.verdict == RING]
+        dist = [float(np.hypot(*(out[i].centroid_xy - previous_xy))) for i in valid]
+        if min(dist) <= s.track_gate_px:
+            best = valid[int(np.argmin(dist))]
     if best is not None:
         q = ellipse_conic(pix_xy[np.isin(pix_comp, out[best].members)])
         centre = np.linalg.solve(q[:2, :2], -q[:2, 2]) if q is not None else out[best].centroid_xy

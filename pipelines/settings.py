@@ -66,6 +66,10 @@ class RingSettings:
     prior_normal_cam: tuple[float, float, float] = (0.0, -1.0, 0.0)
     """Expected ring normal in the camera frame (conic method's two-fold choice; default: ring level,
     camera upright), unit vector."""
+    track_gate_px: float = 40.0
+    """A valid candidate whose centroid lies within this of the previous window's ring is the ring even
+    when another valid one has more events (0: always the one with most events); a window without a
+    ring resets it, px."""
     freq_tolerance: float = 0.04
     """Candidate frequency from event times: relative distance from the ring's still accepted, 1
     (a 43 Hz beacon is 7.5 % from 40 Hz)."""

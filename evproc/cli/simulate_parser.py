@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--range-m", type=float, default=None, help="distance camera -> path centre, m")
     parser.add_argument("--speed-mps", type=float, default=None, help="UAV speed, m/s")
     parser.add_argument("--baseline-m", type=float, default=None, help="stereo baseline, m")
+    parser.add_argument("--ring-leds", type=int, default=None, metavar="N",
+                        help="ring scene: LEDs in the ring (default 96, which stays one band; 24-32 break "
+                             "into separate dots at range)")
     parser.add_argument("--rate-scale", type=float, default=None, help="multiply noise event rates (benchmarks)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -38,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from evproc.sim.run import simulate
-    from evproc.sim.scenes import make_scene
+    from evproc.sim.scenes import make_scene, ring_leds_marker
 
     scene = make_scene(args.scene)
     over = {}
@@ -46,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
                       ("baseline_m", "baseline_m"), ("rate_scale", "rate_scale")):
         if getattr(args, arg) is not None:
             over[name] = getattr(args, arg)
+    if args.ring_leds is not None:
+        over["marker"] = ring_leds_marker(scene, args.ring_leds)
     if args.camera is not None:
         over["camera"] = dataclasses.replace(scene.camera, lens=args.camera)
     traj = {}

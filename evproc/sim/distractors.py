@@ -1,7 +1,9 @@
 """Lights in a scene that blink but are not the marker: mains lamps, static beacons, moving strobes.
 
 - ``Lamp``: a mains-flicker lamp (intensity ``1 + m cos(2 pi f t)``, f = 100 or 120 Hz, twice the
-  mains frequency), events from :func:`evproc.sim.noise.flicker_lamp` with the lamp's own seed.
+  mains frequency, or slightly off it as the grid drifts), events from
+  :func:`evproc.sim.noise.flicker_lamp` with the lamp's own seed; with ``threshold_noise`` a shallow
+  flicker fires its pixels on some half-cycles only and aliases into the ring's frame band.
 - ``Beacon``: a static light blinking as a square wave (e.g. an obstruction beacon or a second
   ring-like signal at 43 Hz), imaged as a Gaussian blob through the same photoreceptor model as
   the marker's LEDs (:func:`evproc.sim.events.edges_to_events`).
@@ -42,6 +44,10 @@ class Lamp:
     """Mean contrast of its centre over background."""
     modulation: float = 0.3
     """Relative flicker depth m."""
+    threshold_noise: float = 0.0
+    """Cycle-to-cycle noise of its pixels' contrast threshold, relative (``NoiseSettings.lamp_threshold_noise``):
+    with a shallow flicker whose log swing is near the threshold, a pixel fires on some half-cycles
+    only, so 4 ms binary frames count it at 30-55 Hz, inside the ring's band, 1."""
 
 
 @dataclass(frozen=True)
@@ -134,7 +140,8 @@ def distractor_events(seed: int, t0_us: int, t1_us: int, width: int, height: int
     parts = []
     for i, lamp in enumerate(s.lamps):
         one = dataclasses.replace(noise, lamp_xy=lamp.xy, lamp_freq_hz=lamp.freq_hz, lamp_radius_px=lamp.sigma_px,
-                                  lamp_peak=lamp.peak, lamp_modulation=lamp.modulation)
+                                  lamp_peak=lamp.peak, lamp_modulation=lamp.modulation,
+                                  lamp_threshold_noise=lamp.threshold_noise)
         # Each lamp its own seed, so lamps of one frequency do not share their jitter.
         lamp_seed = int(np.random.SeedSequence([seed, _STREAM, i]).generate_state(1, np.uint64)[0] >> np.uint64(2))
         parts.append(flicker_lamp(lamp_seed, t0_us, t1_us, width, height, thresholds, one))

@@ -51,6 +51,10 @@ class NoiseSettings:
     """Mean contrast of the lamp's centre over background."""
     lamp_modulation: float = 0.3
     """Relative flicker depth m of the lamp intensity."""
+    lamp_threshold_noise: float = 0.0
+    """Cycle-to-cycle noise of the lamp pixels' contrast threshold, relative (0: each pixel fires the
+    same crossings every half-cycle). A pixel whose log swing is near its threshold then fires on
+    some half-cycles only, as a real sensor's pixels do on a shallow mains flicker, 1."""
     branch: bool = True
     """Whether a waving branch crosses the view."""
     branch_x: float = 0.08
@@ -79,6 +83,8 @@ class NoiseSettings:
                                   f"{self.block_us}")
         if not (0 < self.lamp_modulation < 1):
             raise SimulationError(f"noise lamp_modulation must be in (0, 1), got {self.lamp_modulation}")
+        if not (0 <= self.lamp_threshold_noise < 1):
+            raise SimulationError(f"noise lamp_threshold_noise must be in [0, 1), got {self.lamp_threshold_noise}")
 
 
 def _rng(seed: int, stream: int, block: int) -> np.random.Generator:
@@ -148,7 +154,10 @@ def flicker_lamp(seed: int, t0_us: int, t1_us: int, width: int, height: int, thr
     m = s.lamp_modulation
     l_lo, l_hi = np.log1p(mean * (1 - m)), np.log1p(mean * (1 + m))
     c = thresholds[ys, xs]
-    n = np.floor((l_hi - l_lo) / c).astype(np.int64)
+    # With threshold noise, levels are laid out for the lowest threshold drawn (-3 sigma) and each
+    # half-cycle keeps the crossings its own threshold allows.
+    c_min = c * max(1.0 - 3.0 * s.lamp_threshold_noise, 0.05)
+    n = np.floor((l_hi - l_lo) / (c_min if s.lamp_threshold_noise > 0 else c)).astype(np.int64)
     pix = np.repeat(np.arange(xs.size), n)
     j = np.arange(pix.size) - np.repeat(np.cumsum(n) - n, n) + 1
     period_us = 1e6 / s.lamp_freq_hz
@@ -162,6 +171,12 @@ def flicker_lamp(seed: int, t0_us: int, t1_us: int, width: int, height: int, thr
         rng = _rng(seed, _S_LAMP, k)
         for ph, pol in ((phase_up, 1), (phase_dn, 0)):
             t = np.floor((k + ph) * period_us + s.jitter_us * rng.standard_normal(ph.size)).astype(np.int64)
+            if s.lamp_threshold_noise > 0:
+                # This half-cycle's threshold per pixel: it fires the crossings its swing reaches.
+                c_k = c * np.maximum(1.0 + s.lamp_threshold_noise * rng.standard_normal(xs.size), 0.05)
+                fire = j <= np.floor((l_hi - l_lo) / c_k)[pix]
+                out.append(_clip(t[fire], xs[pix][fire], ys[pix][fire], np.full(int(fire.sum()), pol), t0_us, t1_us))
+                continue
             out.append(_clip(t, xs[pix], ys[pix], np.full(ph.size, pol), t0_us, t1_us))
     return Events.concatenate(out)
 

@@ -189,15 +189,28 @@ def ring_marker(diameter_m: float = 0.61, freq_hz: float = 40.0, n_leds: int = 9
                             freq_hz=freq_hz, duty=0.5, n_leds=n_leds))
 
 
+def ring_leds_marker(scene: SceneSettings, n_leds: int) -> Marker:
+    """The ring of ``scene`` with ``n_leds`` LEDs (24-32 LEDs 6-8 cm apart image as separate dots from
+    ~10 m; 96 stay one band)."""
+    if scene.marker.type != "ring":
+        raise SimulationError(f"ring LEDs: scene {scene.name!r} has no ring marker")
+    if not n_leds >= 8:
+        raise SimulationError(f"ring LEDs: need at least 8, got {n_leds}")
+    ring = scene.marker.ring
+    return ring_marker(diameter_m=float(ring.diameter_m), freq_hz=float(ring.freq_hz), n_leds=int(n_leds))
+
+
 RING_DISTRACTORS = DistractorSettings(
     lamps=(Lamp((0.3, 0.15), 100.0, sigma_px=0.7), Lamp((0.62, 0.3), 100.0, sigma_px=2.0),
-           Lamp((0.1, 0.6), 120.0, sigma_px=1.2), Lamp((0.9, 0.75), 100.0, sigma_px=4.0)),
+           Lamp((0.1, 0.6), 120.0, sigma_px=1.2), Lamp((0.9, 0.75), 100.0, sigma_px=4.0),
+           Lamp((0.2, 0.85), 99.7, sigma_px=4.0, modulation=0.13, threshold_noise=0.15)),
     beacons=(Beacon((0.7, 0.55), 43.0),),
     movers=(Mover((0.05, 0.35), (0.95, 0.45), move_hz=0.2, freq_hz=33.0),),
 )
 """The ring scene's lights that are not the ring (issue 16): 100/120 Hz mains lamps of 2-12 px
-(besides the noise's 120 Hz lamp), a static beacon at 43 Hz near the ring's 40 Hz, and a strobe at
-33 Hz crossing the view."""
+(besides the noise's 120 Hz lamp; one off nominal mains at 99.7 Hz with a shallow flicker near the
+pixels' threshold, which 4 ms binary frames count at 30-55 Hz, inside the ring's band), a static
+beacon at 43 Hz near the ring's 40 Hz, and a strobe at 33 Hz crossing the view."""
 
 
 def make_scene(name: str, **overrides) -> SceneSettings:

@@ -139,3 +139,17 @@ def test_ring_centred_on_a_rejected_beacon_gives_no_ring(rng):
     # Away from the beacon the same ring is reported.
     ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, _disc(40, 30, 4), 43.0, phase=0.1))
     assert find_ring(ev, 0, RingSettings(), _model()).ring is not None
+
+
+def test_the_tracked_ring_is_kept_over_a_larger_look_alike(rng):
+    """Two valid rings in view: without a previous ring the one with most events is taken; with the
+    previous window's ring centre near the smaller one, that one stays the ring."""
+    small, large = _ring(90, 120, 30, 18), _ring(225, 120, 45, 28)
+    ev = _events(rng, _square(rng, small, 40.0), _square(rng, large, 40.0, phase=0.6))
+    free = find_ring(ev, 0, RingSettings(), _model())
+    assert free.ring is not None and abs(free.ring.centroid_xy[0] - 225) < 3
+    tracked = find_ring(ev, 0, RingSettings(), _model(), previous_xy=np.array([95.0, 118.0]))
+    assert tracked.ring is not None and abs(tracked.ring.centroid_xy[0] - 90) < 3
+    # Off the gate (the previous ring was elsewhere): back to the one with most events.
+    lost = find_ring(ev, 0, RingSettings(), _model(), previous_xy=np.array([300.0, 30.0]))
+    assert abs(lost.ring.centroid_xy[0] - 225) < 3

@@ -194,3 +194,11 @@ def test_cli_reports_bad_settings_in_one_line(tmp_path, capsys):
     assert main(["simulate", "uvdar", "-o", str(tmp_path / "x"), "--range-m", "0.1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "range_m" in err and "\n" not in err
+
+
+def test_cli_ring_leds(tmp_path, capsys):
+    out = tmp_path / "sparse"
+    assert main(["simulate", "ring", "-o", str(out), "--duration", "0.02", "--ring-leds", "24", "--no-progress"]) == 0
+    assert load_marker(out / "marker.yaml").ring.n_leds == 24
+    assert main(["simulate", "uvdar", "-o", str(tmp_path / "x"), "--duration", "0.02", "--ring-leds", "24"]) == 2
+    assert "ring" in capsys.readouterr().err
