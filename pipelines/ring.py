@@ -7,9 +7,10 @@ Per window of ``window_frames`` binary event frames of ``frame_us`` (papers: 20 
    frequency off the ring's is dropped (a static beacon's pixels, so dilation cannot join them to
    the ring's); clean-up (Algorithm 1 lines 11-12, Sec. III-B): median filter, erosion, dilation,
    which also closes the gaps between the ring's LEDs;
-3. candidates (``evproc.pipelines.ring_candidates``): frequency from event times, grouping of
-   dots, ring shape; the valid one with most events is the ring (the papers took the largest
-   component); its band-passed pixels are the ring pixels;
+3. candidates (``evproc.pipelines.ring_candidates``): frequency from event times (a component
+   that measures none, e.g. a ring passing over a beacon, again from its pixels at the ring's
+   rate: ``remeasure_mixed``), grouping of dots, ring shape; the valid one with most events is
+   the ring (the papers took the largest component); its band-passed pixels are the ring pixels;
 4. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
    roll/pitch by eq. (9)-(15) (``method: papers``), or an ellipse fitted to the ring pixels ->
    exact circle pose from the conic with the known diameter (``method: conic``), the two-fold
@@ -135,8 +136,38 @@ class WindowRing:
     """Index of the ring among the candidates."""
 
 
-def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) -> WindowRing:
-    """Band-pass -> clean-up -> components -> event-time frequency and ring shape -> the ring."""
+def remeasure_mixed(ev: Events, t0_us: int, ev_pix: np.ndarray, ev_comp: np.ndarray, freq: np.ndarray,
+                    coherence: np.ndarray, passed_map: np.ndarray, pix: np.ndarray, pix_comp: np.ndarray,
+                    pix_w: np.ndarray, pix_freq: np.ndarray, settings: RingSettings,
+                    freq_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frequency and coherence of components whose events gave no frequency, again from only their
+    pixels at the ring frequency, where those hold most of the component's events.
+
+    A ring passing over a static beacon takes in the pixels where both fire (their bursts interleave,
+    so neither the pixel veto nor the component's burst periods see a steady rate): the component
+    measures no frequency and was rejected (the ring scene's first window at 3 m). Its own pixels,
+    away from the beacon, still blink at the ring's rate.
+    """
+    s = settings
+    n_ev = np.bincount(pix_comp, weights=pix_w, minlength=freq.size + 1)[1:]
+    on_pix = np.abs(pix_freq - freq_hz) <= s.freq_tolerance * freq_hz
+    on_ev = np.bincount(pix_comp[on_pix], weights=pix_w[on_pix], minlength=freq.size + 1)[1:]
+    mixed = (freq == 0) & (n_ev > s.max_dot_events) & (on_ev * 2 > n_ev)
+    if not mixed.any():
+        return freq, coherence
+    ring_pixel = np.zeros(passed_map.size, bool)
+    ring_pixel[pix[on_pix & mixed[pix_comp - 1]]] = True
+    comp = np.where(ring_pixel[ev_pix], ev_comp, 0)
+    f2, c2 = component_frequency(ev, t0_us, comp, freq.size, s, freq_hz)
+    return np.where(mixed, f2, freq), np.where(mixed, c2, coherence)
+
+
+def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
+              previous_xy: np.ndarray | None = None) -> WindowRing:
+    """Band-pass -> clean-up -> components -> event-time frequency and ring shape -> the ring.
+
+    ``previous_xy``: the previous window's ring centroid (px), or None after a window without a ring
+    (then the valid candidate with most events is taken: re-acquisition)."""
     s, cam = settings, model.camera
     w, h = cam.width, cam.height
     window_us, _ = window_us_step(s)
@@ -183,13 +214,16 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel) 
     pix_w = np.asarray(counts.both[0])[sel][inside].astype(np.float64)
     passed_map = np.zeros(w * h, np.int32)
     passed_map[pix] = pix_comp
-    ev_comp = passed_map[ev.y.astype(np.int64) * w + ev.x.astype(np.int64)]
+    ev_pix = ev.y.astype(np.int64) * w + ev.x.astype(np.int64)
+    ev_comp = passed_map[ev_pix]
     freq, coherence = component_frequency(ev, t0_us, ev_comp, n_comp, s, model.freq_hz)
+    freq, coherence = remeasure_mixed(ev, t0_us, ev_pix, ev_comp, freq, coherence, passed_map, pix, pix_comp, pix_w,
+                                      np.asarray(pix_f)[sel][inside], s, model.freq_hz)
     xy_all = np.stack([(pix % w).astype(np.float64), (pix // w).astype(np.float64)], axis=1)
     f_px = float(np.asarray(cam.params)[0]) if cam.model != "omni" else cam.width / np.pi
     cands, best = classify(xy_all, pix_comp, pix_w, {"bbox": np.asarray(stats.bbox)[:n_comp],
                                                       "area_px": area[:n_comp]}, freq, coherence,
-                           np.asarray(dense)[0], s, f_px, model)
+                           np.asarray(dense)[0], s, f_px, model, previous_xy)
     if best is None:
         return WindowRing(None, cands)
     ring = cands[best]
@@ -224,11 +258,13 @@ def process_chunk(events: Events, *, t0_us: int, n_windows: int, settings: RingS
 
     window_us, step_us = window_us_step(settings)
     pose_rows, blob_rows = [], []
+    previous_xy = None
     for _, t0, ev in iter_window_events(events, t0_us=t0_us, n_windows=n_windows, window_us=window_us,
                                         step_us=step_us):
         row = empty_pose_row(t0, window_us)
         pose_rows.append(row)
-        found = find_ring(ev, t0, settings, model) if len(ev) else WindowRing(None, [])
+        found = find_ring(ev, t0, settings, model, previous_xy) if len(ev) else WindowRing(None, [])
+        previous_xy = found.ring.centroid_xy if found.ring is not None else None
         # Every candidate is a blob row: the ring led_id 0, the rejected ones -1 (with their frequency).
         for i, c in enumerate(found.candidates):
             is_ring = i == found.ring_index
