@@ -104,9 +104,9 @@ class Solution(NamedTuple):
     residual_px: Array
     """(N, L, 2) reprojection residual at the solution, px (0 where masked)."""
     chi2_meas: Array
-    """Robustly weighted squared whitened pixel residuals, summed, 1."""
+    """Squared whitened pixel residuals of the inliers (norm within ``loss_scale``), summed, 1."""
     redundancy_meas: Array
-    """Measurement rows less the parameters they determine (tr of their share of H C), 1."""
+    """Inlier measurement rows less the parameters they determine (tr of their share of H C), 1."""
     chi2_prior: Array
     """Squared whitened motion-prior residuals, summed, 1."""
     redundancy_prior: Array
@@ -274,14 +274,22 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
     # Variance components: tr(H C) = 12 N splits into the groups' shares; measurements and anchors
     # touch one window each, so their shares need only the diagonal blocks of C.
     (r, Jm), (e, _, _), (a, Jan) = _factors(camera, x, x0, prob, Linv, settings)
-    _, w = _rho(jnp.sum(r * r, axis=-1), settings)
+    s = jnp.sum(r * r, axis=-1)
+    _, w = _rho(s, settings)
     Hm = jnp.einsum("nl,nlai,nlaj->nij", w, Jm, Jm)
     share_m = jnp.einsum("nij,nji->", Hm, cov[:, :6, :6])
     share_a = jnp.einsum("nki,nkj,nji->", Jan, Jan, cov)
     n_par = cov.shape[0] * STATE_DIM
-    red_m = 2 * jnp.sum(prob.mask) - share_m
     red_p = e.size - (n_par - share_m - share_a)
-    return Solution(x, cost, it, cov, res, jnp.sum(w * jnp.sum(r * r, axis=-1)), red_m, jnp.sum(e * e), red_p)
+    # The pixel group's variance factor from its inliers (whitened norm within loss_scale; all
+    # measurements under l2): an outlier the robust loss discards adds ~loss_scale^2 to the chi^2
+    # but nothing to what it determines, and would inflate the factor (a chi^2(2) passes 3 sigma
+    # with probability exp(-4.5) = 1 %, so trimming there barely biases it).
+    inlier = prob.mask & ((s <= settings.loss_scale**2) | (settings.loss == "l2"))
+    Hin = jnp.einsum("nl,nlai,nlaj->nij", jnp.where(inlier, w, 0.0), Jm, Jm)
+    red_m = 2 * jnp.sum(inlier) - jnp.einsum("nij,nji->", Hin, cov[:, :6, :6])
+    chi2_m = jnp.sum(jnp.where(inlier, s, 0.0))
+    return Solution(x, cost, it, cov, res, chi2_m, red_m, jnp.sum(e * e), red_p)
 
 
 def dense_normal_equations(camera: Camera, x: State, x0: State, prob: Problem, settings: BatchSettings):

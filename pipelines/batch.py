@@ -4,11 +4,22 @@ Composes the problem of :mod:`evproc.kernels.batch_pose` from the merged per-win
 constellation pipeline: the identified blobs of each window (detections: centroid, area, events,
 LED id) and its per-window P3P/PnP pose, if any. Per window and LED, the blobs that kept the LED's
 identity are merged by event-weighted centroid (as :func:`evproc.pipelines.constellation.assign_leds`
-did); the centroid's pixel noise is sigma^2 = floor^2 + A / (4 pi n), the variance of the mean of n
-events spread over a disc of area A (per axis A / 4 pi), plus a floor for what the events' spread
-does not show (blob shape, LED group geometry, calibration). The per-window poses that agree with
-their neighbours (a running median) initialise the solver, interpolated in time between them (linear positions, slerp
-attitudes) and held at the ends.
+did). The centroid's pixel noise, per axis (bench/RESULTS.md, issue 17, checks it against the
+simulator's true projections)::
+
+    sigma^2 = floor^2 + A / (4 pi n) + s^2 / 2
+
+A / (4 pi n) is the variance of the mean of n events spread over a disc of area A (per axis
+A / 4 pi). s is a shift in an unknown direction (hence half per axis) that the event spread does
+not show: an LED that appears or vanishes within the window (hidden by the airframe) is seen for
+a share rho = n / n_ref of it (n_ref: the running median of that LED's counts) and missed in the
+window before or after, so its centroid is the mean image position over that share,
+s = (1 - rho) / 2 * (image speed) * (window length) off the window centre's; a blob with more
+events than its LED's usual count has a foreign share f = (n - n_ref) / n (a merged reflection)
+up to its radius away, s = f sqrt(A / pi). The floor is what is left (pixel grid, calibration).
+
+The per-window poses that agree with their neighbours (a running median) initialise the solver,
+interpolated in time between them (linear positions, slerp attitudes) and held at the ends.
 
 Windows from the first to the last one with an identified LED get a pose; those farther than
 ``max_predict_s`` from any window with an LED do not (a long blind stretch is a guess). Flags:
@@ -31,8 +42,9 @@ from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR
 
 _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
 # One round's variance factor is clipped to this: never below 1, the configured noise is a floor.
-# Lowered, it made the bounds overconfident where errors the model lacks (an LED dimming as the
-# airframe hides it, view-dependent LED-group centroids) dominate (bench/RESULTS.md, issue 17).
+# Centroid errors that persist over many windows are partly absorbed by the states, so chi^2 /
+# redundancy understates them; lowered, the factor made the bounds overconfident (bench/RESULTS.md,
+# issue 17).
 _FACTOR_RANGE = (1.0, 100.0)
 
 SIGMA_COLUMNS = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_distance_m")
@@ -46,13 +58,18 @@ class BatchEstimatorSettings:
     solver: BatchSettings = field(default_factory=BatchSettings)
     """Robust loss, weak priors and LM iterations (evproc.kernels.batch_pose)."""
     accel_psd: float = 4.0
-    """White linear-acceleration power spectral density of the motion prior (before calibration),
-    m^2/s^3 (4: 2 m/s^2 over 1 s, a quadrotor manoeuvring)."""
-    angular_accel_psd: float = 20.0
-    """White angular-acceleration power spectral density of the motion prior (before calibration),
-    rad^2/s^3."""
-    pixel_floor_px: float = 0.5
-    """Centroid noise not explained by the blob's event spread (before calibration), px."""
+    """White linear-acceleration power spectral density of the motion prior, m^2/s^3: an
+    acceleration of rms a that decorrelates over tau has a low-frequency PSD of 2 a^2 tau; 4 is a
+    quadrotor manoeuvring at 1.4 m/s^2 rms over 1 s."""
+    angular_accel_psd: float = 1.0
+    """White angular-acceleration power spectral density of the motion prior, rad^2/s^3 (as
+    ``accel_psd``: 1 rad/s^2 rms over 0.5 s, a pilot's yaw swings and the tilts that accelerate)."""
+    pixel_floor_px: float = 0.01
+    """Centroid noise that neither the events' spread nor a partly seen window explains, px (the
+    pixel grid's bias of a few-pixel blob's centroid; add a real camera's calibration error here)."""
+    count_median_windows: int = 12
+    """Half-width of the running medians of each LED's event counts and image speeds that a blob
+    is compared with (the share of a window it was seen in, a merged share), detections."""
     calibration_rounds: int = 3
     """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
@@ -66,12 +83,12 @@ class BatchEstimatorSettings:
     information reaches through the motion prior; see docs/run.md)."""
     pad_windows: int = 256
     """Windows per segment are padded to a multiple of this (compiled programs are reused), windows."""
-    init_median_s: float = 0.5
-    """Half-width of the running median that screens the per-window poses used to initialise, s."""
+    init_max_speed_mps: float = 10.0
+    """Fastest plausible motion between two per-window poses that initialise the solver, m/s."""
     init_tolerance: float = 0.1
-    """A per-window pose farther than this fraction of its distance from that median is not used, 1."""
+    """... plus this fraction of the distance (the per-window poses' own error), 1."""
     init_min_jump_m: float = 0.3
-    """... but never closer than this, m."""
+    """... but never less than this, m."""
 
 
 @dataclass(frozen=True)
@@ -92,9 +109,18 @@ class FlightProblem:
     """(N,) uint32 flags carried from the per-window stage (overflow, ambiguity)."""
 
 
-def measurements(t_us: np.ndarray, blobs: dict[str, np.ndarray], led_ids: np.ndarray,
-                 pixel_floor_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(uv (N, L, 2), sigma_px (N, L), mask (N, L)) of the windows ``t_us`` from the detection columns."""
+def _running_median(a: np.ndarray, half: int) -> np.ndarray:
+    """Median of a (M,) over the 2 half + 1 samples centred on each (fewer at the ends)."""
+    if a.size == 0:
+        return a.astype(np.float64)
+    pad = np.concatenate([np.full(half, np.nan), a.astype(np.float64), np.full(half, np.nan)])
+    return np.nanmedian(np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1), axis=1)
+
+
+def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.ndarray], led_ids: np.ndarray,
+                 settings: "BatchEstimatorSettings") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(uv (N, L, 2), sigma_px (N, L), mask (N, L)) of the windows ``t_us`` (lengths ``window_us``)
+    from the detection columns; the noise model is the module docstring's."""
     n, n_led = len(t_us), len(led_ids)
     uv, sigma, mask = np.zeros((n, n_led, 2)), np.ones((n, n_led)), np.zeros((n, n_led), bool)
     lid = np.asarray(blobs["led_id"])
@@ -108,29 +134,76 @@ def measurements(t_us: np.ndarray, blobs: dict[str, np.ndarray], led_ids: np.nda
     cell = k * n_led + j
     w = blobs["n_events"][keep].astype(np.float64)
     size = n * n_led
-    wsum = np.bincount(cell, w, size)
-    x = np.bincount(cell, w * blobs["x_px"][keep], size)
-    y = np.bincount(cell, w * blobs["y_px"][keep], size)
-    area = np.bincount(cell, blobs["area_px"][keep].astype(np.float64), size)
-    has = wsum > 0
-    uv.reshape(-1, 2)[has] = np.stack([x[has], y[has]], axis=1) / wsum[has, None]
-    sigma.reshape(-1)[has] = np.sqrt(pixel_floor_px**2 + area[has] / (4 * np.pi * wsum[has]))
-    mask.reshape(-1)[has] = True
+    wsum = np.bincount(cell, w, size).reshape(n, n_led)
+    x = np.bincount(cell, w * blobs["x_px"][keep], size).reshape(n, n_led)
+    y = np.bincount(cell, w * blobs["y_px"][keep], size).reshape(n, n_led)
+    area = np.bincount(cell, blobs["area_px"][keep].astype(np.float64), size).reshape(n, n_led)
+    mask = wsum > 0
+    uv[mask] = np.stack([x[mask], y[mask]], axis=1) / wsum[mask, None]
+    var = settings.pixel_floor_px**2 + area / (4 * np.pi * np.where(mask, wsum, 1.0))
+    ts = np.asarray(t_us, np.float64) * 1e-6
+    for col in range(n_led):
+        seen = np.flatnonzero(mask[:, col])
+        ev = wsum[seen, col]
+        n_ref = _running_median(ev, settings.count_median_windows)
+        # Image speed, px/s: the running median of the LED's speeds between its detections (robust
+        # to a stray blob that took the LED's identity).
+        step = np.linalg.norm(np.diff(uv[seen, col], axis=0), axis=1) / np.maximum(np.diff(ts[seen]), 1e-9)
+        speed = _running_median(np.concatenate([step[:1], step]), settings.count_median_windows) \
+            if seen.size >= 2 else np.zeros(seen.size)
+        # An LED that appears or vanishes (hidden by the airframe, leaving the image) within a window
+        # is seen in it for a share rho ~ n / n_ref of the window, and missed in the window before or
+        # after: its centroid is the image position's mean over that share, (1 - rho) / 2 of the
+        # window's image motion off the window's centre. Fewer events within a run of detections
+        # are a dimmer LED (its emission lobe turning away), which leaves the centroid in place.
+        prev_seen = np.zeros(seen.size, bool)
+        next_seen = np.zeros(seen.size, bool)
+        prev_seen[1:] = np.diff(seen) == 1
+        next_seen[:-1] = np.diff(seen) == 1
+        rho = np.where(prev_seen & next_seen, 1.0, np.minimum(ev / n_ref, 1.0))
+        shift = 0.5 * (1.0 - rho) * speed * window_us[seen] * 1e-6
+        # More events than the LED's own: a share f of them is foreign (a merged reflection), up to
+        # the blob's radius away.
+        f = np.maximum(ev - n_ref, 0.0) / ev
+        shift = np.hypot(shift, f * np.sqrt(area[seen, col] / np.pi))
+        var[seen, col] += 0.5 * shift**2  # a shift in an unknown direction: half per axis
+    sigma[mask] = np.sqrt(var[mask])
     return uv, sigma, mask
 
 
+_CHAIN_LOOKBACK = 64  # earlier valid poses a pose may follow in the consistent chain
+
+
 def _consistent(ts: np.ndarray, xyz: np.ndarray, valid: np.ndarray, settings: "BatchEstimatorSettings") -> np.ndarray:
-    """Valid poses within ``init_tolerance`` (fraction of the distance, at least init_min_jump_m) of the
-    median of the valid positions within ``init_median_s``: drops P3P's flipped or ambiguous roots,
-    which a sequential gate can lock onto when they come first."""
+    """The longest chain of valid poses in which each follows its predecessor (one of the
+    ``_CHAIN_LOOKBACK`` valid poses before it) within ``init_max_speed_mps`` times the time between
+    them plus ``init_tolerance`` of its distance (at least ``init_min_jump_m``).
+
+    P3P's roots fit three LEDs exactly, so a wrong root (a mirror pose, often a tenth of the true
+    distance) is told apart only by continuity. A running median fails where wrong roots come in
+    runs interleaved with right ones (it lands between the two); the chain, found by dynamic
+    programming, keeps the majority branch and drops every pose that would need an implausible jump.
+    """
     idx = np.flatnonzero(valid)
-    ok = valid.copy()
-    lo = np.searchsorted(ts[idx], ts[idx] - settings.init_median_s)
-    hi = np.searchsorted(ts[idx], ts[idx] + settings.init_median_s, side="right")
-    for a, (i, j) in enumerate(zip(lo, hi)):
-        med = np.median(xyz[idx[i:j]], axis=0)
-        tol = max(settings.init_min_jump_m, settings.init_tolerance * float(np.linalg.norm(med)))
-        ok[idx[a]] = np.linalg.norm(xyz[idx[a]] - med) <= tol
+    ok = np.zeros_like(valid)
+    if idx.size == 0:
+        return ok
+    t, p = ts[idx], xyz[idx]
+    dist = np.linalg.norm(p, axis=1)
+    best = np.ones(idx.size, np.int64)
+    prev = np.full(idx.size, -1)
+    for i in range(1, idx.size):
+        j = np.arange(max(0, i - _CHAIN_LOOKBACK), i)
+        tol = np.maximum(settings.init_min_jump_m, settings.init_tolerance * dist[i])
+        reach = settings.init_max_speed_mps * (t[i] - t[j]) + tol
+        fits = np.linalg.norm(p[j] - p[i], axis=1) <= reach
+        if fits.any():
+            k = j[fits][np.argmax(best[j[fits]])]
+            best[i], prev[i] = best[k] + 1, k
+    i = int(np.argmax(best))
+    while i >= 0:
+        ok[idx[i]] = True
+        i = int(prev[i])
     return ok
 
 
@@ -158,7 +231,8 @@ def build_problem(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], le
     t_us = np.asarray(poses["t_us"], np.int64)
     if t_us.size > 1 and np.any(np.diff(t_us) <= 0):
         raise PipelineError("batch: pose rows must be in strictly increasing time order")
-    uv, sigma, mask = measurements(t_us, blobs, np.asarray(led_ids), settings.pixel_floor_px)
+    window_us = np.asarray(poses["window_t1_us"], np.int64) - np.asarray(poses["window_t0_us"], np.int64)
+    uv, sigma, mask = measurements(t_us, window_us, blobs, np.asarray(led_ids), settings)
     init = initial_states(t_us, poses, settings)
     if init is None or not mask.any():
         return None
@@ -213,6 +287,8 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
         if red_m < _MIN_REDUNDANCY:
             break
         f_m = float(np.clip(float(sol.chi2_meas) / red_m, *_FACTOR_RANGE))
+        if f_m == 1.0:  # the configured noise stands: a re-solve would repeat this solution
+            break
         scale_px *= np.sqrt(f_m)
         prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m))
         sol = solve_batch(camera, sol.state, prob, settings.solver)

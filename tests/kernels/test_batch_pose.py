@@ -167,3 +167,19 @@ def test_robust_loss_rejects_an_outlier_the_l2_solution_follows(rng):
     err = {loss: np.linalg.norm(np.asarray(solve_batch(cam, x0, prob, BatchSettings(loss=loss)).state.t[6]) - t[6])
            for loss in ("l2", "cauchy", "huber")}
     assert err["cauchy"] < 0.5 * err["l2"] and err["huber"] < err["l2"], err
+
+
+def test_pixel_variance_factor_leaves_out_the_outliers_the_loss_discards(rng):
+    n = 10  # the shape of the tests above: their compiled programs are reused
+    cam, t, R, prob, f = _flight(rng, n)
+    x0 = _perturbed_init(rng, t, R, 0.02)
+    clean = solve_batch(cam, x0, prob, BatchSettings())
+    uv, mask = prob.uv.copy(), prob.mask.copy()
+    for k, j in ((2, 0), (5, 1), (8, 2)):  # wrong centroids 60 px off (reflections taking LED identities)
+        mask[k, j] = True
+        uv[k, j] += 60.0
+    dirty = solve_batch(cam, x0, prob._replace(uv=uv, mask=mask), BatchSettings())
+    f_clean = float(clean.chi2_meas / clean.redundancy_meas)
+    f_dirty = float(dirty.chi2_meas / dirty.redundancy_meas)
+    # Each discarded outlier would add ~loss_scale^2 = 9 to the chi^2 and ~2 rows to the redundancy.
+    assert abs(f_dirty - f_clean) < 0.1 * f_clean, (f_clean, f_dirty)

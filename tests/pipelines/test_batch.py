@@ -48,8 +48,10 @@ def _flight(rng, n, lens="pinhole"):
     for k in range(n):
         ids = (np.arange(n_vis[k]) + k // 40) % 4
         for j in ids:
-            area, nev = rng.integers(6, 30), rng.integers(40, 400)
-            sig = np.sqrt(0.5**2 + area / (4 * np.pi * nev))
+            # Each LED's blob keeps its size and (Poisson) brightness; the centroids are noisier
+            # than the estimator's 0.01 px floor, so its variance-component rounds must find it.
+            area, nev = 8 + 4 * j, rng.poisson(150 + 50 * j)
+            sig = np.sqrt(0.3**2 + area / (4 * np.pi * nev))
             xy = uv[k, j] + sig * rng.normal(size=2)
             for key, val in zip(blobs, (t_us[k], xy[0], xy[1], area, nev, j)):
                 blobs[key].append(val)
@@ -86,10 +88,11 @@ def test_every_window_gets_an_accurate_pose_with_calibrated_sigma(rng, lens):
     # makes it 2.3x noisier than the 900 px pinhole).
     assert np.mean(np.abs(d_err)) < 0.1, np.mean(np.abs(d_err))
     assert np.median(np.linalg.norm(err[n_vis >= 3], axis=1)) < 0.1
-    # The distance's 1-sigma bound holds the true error in 68 % of windows if the model is right;
-    # the prior's 4 m^2/s^3 exceed this flight's ~1 m/s^2 accelerations, so the bounds are conservative.
-    cover = np.mean(np.abs(d_err) <= out["sigma_distance_m"])
-    assert 0.55 <= cover <= 0.99, cover
+    # The 1-sigma bounds hold 68 % of the per-axis errors if the model is right; the prior's
+    # 4 m^2/s^3 exceed this flight's ~1 m/s^2 accelerations, so they are a little conservative.
+    sigma = np.stack([out["sigma_x_m"], out["sigma_y_m"], out["sigma_z_m"]], axis=1)
+    cover = np.mean(np.abs(err) <= sigma)
+    assert 0.55 <= cover <= 0.9, cover
     np.testing.assert_array_equal((out["flags"] & FLAG_PRIOR_DOMINATED) > 0, n_vis < 2)
     np.testing.assert_array_equal((out["flags"] & FLAG_PREDICTED) > 0, n_vis == 0)
     # Predicted windows are less certain than the windows that see LEDs.
@@ -124,3 +127,41 @@ def test_no_per_window_pose_gives_no_rows(rng):
     rows["valid"][:] = False
     out = estimate_batch(rows, blobs, model=model, step_us=STEP_US, settings=SETTINGS)
     assert len(out["t_us"]) == 0 and set(batch.SIGMA_COLUMNS) <= set(out)
+
+
+def test_pixel_noise_grows_where_a_window_saw_the_led_part_of_the_time():
+    """One LED moving 100 px per 20 ms window; the noise model of pipelines.batch's docstring."""
+    n = 8
+    t_us = np.arange(n, dtype=np.int64) * STEP_US + STEP_US // 2
+    window_us = np.full(n, STEP_US)
+    seen = np.array([0, 1, 2, 3, 4, 5, 6])  # window 7: the LED is hidden
+    nev = np.array([1000, 2000, 1000, 500, 1000, 1000, 500])
+    blobs = {"t_us": t_us[seen], "led_id": np.zeros(7, np.int64), "n_events": nev,
+             "x_px": 100.0 * seen, "y_px": np.full(7, 50.0), "area_px": np.full(7, 30)}
+    _, sigma, mask = batch.measurements(t_us, window_us, blobs, np.array([0]), SETTINGS)
+    floor2 = SETTINGS.pixel_floor_px**2
+    stat = np.sqrt(floor2 + 30 / (4 * np.pi * nev))
+    np.testing.assert_array_equal(mask[:, 0], np.arange(n) < 7)
+    np.testing.assert_allclose(sigma[[0, 2, 4, 5], 0], stat[[0, 2, 4, 5]], rtol=1e-9)
+    # Window 3: half the events within a run of detections is a dimmer LED, not a moved centroid.
+    np.testing.assert_allclose(sigma[3, 0], stat[3], rtol=1e-9)
+    # Window 6, the last before the LED vanishes: seen half the window, so its centroid is a
+    # quarter of the window's 100 px motion off the centre's, in an unknown direction.
+    np.testing.assert_allclose(sigma[6, 0], np.sqrt(stat[6] ** 2 + 0.5 * 25.0**2), rtol=1e-9)
+    # Window 1: twice the LED's usual events, half of them foreign, up to the blob's radius away.
+    np.testing.assert_allclose(sigma[1, 0], np.sqrt(stat[1] ** 2 + 0.5 * (0.5 * np.sqrt(30 / np.pi)) ** 2), rtol=1e-9)
+
+
+def test_initial_poses_keep_the_majority_branch_of_p3p_roots(rng):
+    """Wrong P3P roots (a tenth of the distance) that come in runs, locally the majority, are dropped."""
+    n = 60
+    t, R, rows, blobs, model, _ = _flight(rng, n)
+    rows["valid"][:] = True
+    rows["x_m"][:], rows["y_m"][:], rows["z_m"][:] = t.T
+    rows["qx"][:], rows["qy"][:], rows["qz"][:], rows["qw"][:] = Rotation.from_matrix(R).as_quat().T
+    k = np.arange(n)
+    wrong = (k >= 30) & ((k - 30) % 8 < 5)  # the second half: 5 wrong roots, then 3 right, ...
+    for c in ("x_m", "y_m", "z_m"):
+        rows[c][wrong] *= 0.1
+    init = batch.initial_states(rows["t_us"], rows, SETTINGS)
+    np.testing.assert_allclose(init.t, t, atol=0.05)
