@@ -140,11 +140,7 @@ def enable_jax_cache() -> Path:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     watch_compiles()
-    exported = exported_programs_dir()
-    if exported is None:
-        programs.disable()
-    else:
-        programs.enable(exported)
+    programs.enable(exported_programs_dir())
     return cache
 
 
@@ -179,12 +175,15 @@ def watch_compiles() -> None:
 
 def compile_stats() -> dict[str, float | int]:
     """This process's compilation figures since :func:`watch_compiles`: ``requests`` and ``hits`` of
-    the persistent cache (a request that misses is compiled and written), and the wall seconds spent
-    tracing, lowering and compiling or loading programs (one thread: about their CPU time)."""
+    the persistent cache (a request that misses is compiled and written), the wall seconds spent
+    tracing, lowering and compiling or loading programs, the pipeline programs run (``programs``)
+    with the CPU seconds of their first calls, and the exported programs' figures
+    (``exported_*``, :func:`evproc.programs.stats`)."""
     from evproc import programs
 
     out = {k: (round(v, 3) if k.endswith("_s") else int(v)) for k, v in _STATS.items()}
-    return out | {f"exported_{k}": v for k, v in programs.stats().items()}
+    plain = {"programs": "programs", "first_call_cpu_s": "programs_first_call_cpu_s"}
+    return out | {plain.get(k, f"exported_{k}"): v for k, v in programs.stats().items()}
 
 
 def summarize_compile_stats(per_process: dict[str, dict]) -> dict[str, object]:

@@ -69,16 +69,19 @@ def _leaf_spec(leaf) -> tuple:
 class ProgramCache:
     """The runner of :mod:`evproc.pipelines.programs` that keeps exported programs in ``folder``."""
 
-    def __init__(self, folder: str | Path, *, digest: str | None = None) -> None:
-        self.folder = Path(folder)
+    def __init__(self, folder: str | Path | None, *, digest: str | None = None) -> None:
+        self.folder = Path(folder) if folder is not None else None
+        """Where exported programs live; None: plain jit, only the first calls' CPU time is counted."""
         self.digest = digest
         """Source digest in keys (default: :func:`source_digest`, computed at the first call)."""
-        self.stats: dict[str, float] = {k: 0 for k in _STATS_KEYS} | {"export_s": 0.0, "load_s": 0.0}
+        self.stats: dict[str, float] = {"programs": 0, "first_call_cpu_s": 0.0}
+        if self.folder is not None:
+            self.stats |= {k: 0 for k in _STATS_KEYS} | {"export_s": 0.0, "load_s": 0.0}
         self._calls: dict[tuple, object] = {}
         self._lock = threading.Lock()
         self.unavailable = importlib.util.find_spec("flatbuffers") is None
         """jax.export's serialization needs flatbuffers; without it every program runs as plain jit."""
-        if self.unavailable:
+        if self.unavailable and self.folder is not None:
             _log.warning("evproc: flatbuffers is not installed: programs are traced in every process")
 
     def key_text(self, prog: Program, leaves: list, treedef, static: dict) -> str:
@@ -95,11 +98,23 @@ class ProgramCache:
         leaves, treedef = jax.tree.flatten(args)
         mem_key = (prog.name, treedef, tuple(map(_leaf_spec, leaves)), tuple(sorted(static.items())))
         call = self._calls.get(mem_key)
-        if call is None:
-            with self._lock:
-                call = self._calls.get(mem_key) or self._load_or_export(prog, leaves, treedef, static)
-                self._calls[mem_key] = call
-        return call(*leaves)
+        if call is not None:
+            return call(*leaves)
+        with self._lock:
+            # The process's CPU time of the key's first call: loading or exporting it, lowering, and
+            # compiling or loading the executable (on any thread; the pipelines wait for each
+            # result, so no other computation of theirs runs meanwhile).
+            c0 = time.process_time()
+            if self.folder is None:
+                jitted = prog.jitted
+                call = lambda *xs: jitted(*jax.tree.unflatten(treedef, xs), **static)  # noqa: E731
+            else:
+                call = self._load_or_export(prog, leaves, treedef, static)
+            out = call(*leaves)
+            self._calls[mem_key] = call
+            self.stats["programs"] += 1
+            self.stats["first_call_cpu_s"] += time.process_time() - c0
+        return out
 
     def path(self, key: str, prog: Program) -> Path:
         return self.folder / f"{prog.name.rsplit('.', 1)[-1].lstrip('_')}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.jaxexp"
@@ -174,26 +189,29 @@ class ProgramCache:
 _ACTIVE: ProgramCache | None = None
 
 
-def enable(folder: str | Path) -> ProgramCache:
-    """Run this process's pipeline programs through a :class:`ProgramCache` in ``folder`` (once per
-    folder; a second call with the same folder keeps the cache and its counters)."""
+def enable(folder: str | Path | None) -> ProgramCache:
+    """Run this process's pipeline programs through a :class:`ProgramCache` in ``folder`` (None:
+    plain jit, first calls timed). Once per folder: a second call with the same folder keeps the
+    cache and its counters."""
     global _ACTIVE
-    if _ACTIVE is None or _ACTIVE.folder != Path(folder):
+    folder = Path(folder) if folder is not None else None
+    if _ACTIVE is None or _ACTIVE.folder != folder:
         _ACTIVE = ProgramCache(folder)
         set_runner(_ACTIVE)
     return _ACTIVE
 
 
 def disable() -> None:
-    """Plain jit for every pipeline program again."""
+    """Plain jit for every pipeline program again, nothing counted."""
     global _ACTIVE
     _ACTIVE = None
     set_runner(None)
 
 
 def stats() -> dict[str, float | int]:
-    """This process's exported-program figures: hits, misses (exported and written), damaged files
-    rewritten, fallbacks to plain jit, and seconds spent exporting and loading."""
+    """This process's program figures: distinct programs (program x argument shapes x static
+    arguments) and the CPU seconds of their first calls; with a folder also hits, misses (exported
+    and written), damaged files rewritten, fallbacks to plain jit, seconds exporting and loading."""
     if _ACTIVE is None:
         return {}
     return {k: (round(v, 3) if k.endswith("_s") else int(v)) for k, v in _ACTIVE.stats.items()}
