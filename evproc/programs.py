@@ -1,9 +1,9 @@
 """A disk cache of exported (``jax.export``) pipeline programs, so fresh processes skip tracing.
 
 JAX's persistent compilation cache keeps compiled executables, but each process still traces its
-programs from Python and lowers them to StableHLO before it can look one up: 4-6 CPU-s per worker
-per run on the constellation pipeline (bench/startup.py), more than the 20 s flight's windows
-leave. This module runs every :class:`evproc.pipelines.programs.Program` through an exported copy:
+programs from Python and lowers them to StableHLO before it can look one up: 4-13 CPU-s per worker
+per run of a 20 s flight on the constellation pipeline (bench/startup.py). This module runs
+every :class:`evproc.pipelines.programs.Program` through an exported copy:
 
 - key: the program's name, a hash of the kernels' and pipelines' source and evproc's version, the
   flattened arguments' tree structure and each leaf's shape, dtype and weak type, the static

@@ -157,13 +157,15 @@ def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, pref
 
 
 def _filter_size(n: int, min_size: int) -> int:
-    """Padded length of a window for the pre-filter: n rounded up to 1/8 of its octave.
+    """Padded length of a window for the pre-filter: n rounded up to 1/4 of its octave.
 
-    The filter is one small program per length, so steps finer than ``bucket_size``'s (<= 12.5 %
-    padding instead of <= 33 %) cost a few more small compilations and save padded work.
+    The filter is one small program per length. Steps of 1/4 octave (<= 25 % padding, 10.6 % on
+    average over a 20 s uvdar flight) instead of 1/8 (<= 12.5 %, 4.7 %) halve the lengths a flight
+    needs (16 -> 8 there), and each length costs every process ~0.15 CPU-s to load
+    (bench/RESULTS.md); the extra padding costs less than that per 1000 windows.
     """
     n = max(int(n), int(min_size), 1)
-    step = max(1 << max(n.bit_length() - 4, 0), 1024)
+    step = max(1 << max(n.bit_length() - 3, 0), 1024)
     return -(-n // step) * step
 
 

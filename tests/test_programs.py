@@ -10,6 +10,8 @@ from evproc import programs
 from evproc.pipelines.programs import Program, set_runner
 from tests.pipelines.simdata import simulated
 
+pytest.importorskip("flatbuffers", reason="jax.export serialization needs flatbuffers (a dependency: pip install -e .)")
+
 
 def _scale(x, y, *, k: int):
     return {"s": x * k + y, "n": jnp.sum(x > 0)}

@@ -92,6 +92,7 @@ print(json.dumps({**compile_stats(), "t": None if pose is None else pose.t_cam_b
 
 
 def test_second_process_loads_the_exported_pose_program(tmp_path):
+    pytest.importorskip("flatbuffers", reason="jax.export serialization needs flatbuffers (pip install -e .)")
     env = {**os.environ, "EVPROC_JAX_CACHE": str(tmp_path / "cache")}
     env.pop("EVPROC_EXPORTED_PROGRAMS", None)
     first, second = (json.loads(subprocess.run([sys.executable, "-c", _POSE], env=env, check=True,
