@@ -11,14 +11,20 @@
 #
 # Mutants run in a mirror of the source under $MUTATION_DIR (evproc/ with kernels/, pipelines/,
 # cluster/ placed inside it, first on PYTHONPATH), so the worktree is never edited and an
-# interrupted run leaves nothing mutated behind. Needs cosmic-ray (the `bench` extra).
+# interrupted run leaves nothing mutated behind. Needs cosmic-ray importable by $PYTHON (default
+# .venv/bin/python; the `bench` extra, or a --system-site-packages venv over a python that has it).
 # Output: $MUTATION_DIR/<target>.txt (cr-report with the surviving mutants' diffs) and one
 # summary line per target on stdout. Record survivors, killed or justified, in bench/RESULTS.md.
 set -euo pipefail
 
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 PY=${PYTHON:-$ROOT/.venv/bin/python}
-BIN=$(dirname "$PY")
+# cosmic-ray's tools run as modules of $PY (not as scripts beside it): a venv made with
+# --system-site-packages imports a cosmic-ray installed outside it but has no scripts of its own.
+CR=("$PY" -m cosmic_ray.cli)
+CR_REPORT=("$PY" -m cosmic_ray.tools.report)
+CR_FILTER_OPS=("$PY" -m cosmic_ray.tools.filters.operators_filter)
+CR_FILTER_LINES=("$PY" -m cosmic_ray.tools.filters.line_filter)
 WORK=${MUTATION_DIR:-/tmp/evproc-mutation}
 LIMIT_S=${MUTATION_LIMIT_S:-900}
 PER_MUTANT_S=${MUTATION_TIMEOUT_S:-180}
@@ -29,7 +35,7 @@ align|evproc/kernels/align.py|tests/kernels/test_align.py|
 stats|evproc/eval/stats.py|tests/eval/test_stats.py|
 nmea-checksum|evproc/gt/nmea_scan.py|tests/gt/test_nmea_checksum.py tests/gt/test_nmea.py|_hex_value find_sentences
 clock-offset|evproc/eval/offset.py|tests/eval/test_offset_3d.py|
-triangulation|evproc/kernels/triangulation.py|tests/geometry/test_ring_tri.py -k triangulation|
+triangulation|evproc/kernels/triangulation.py|tests/geometry/test_ring_tri.py tests/pipelines/test_stereo.py -k triangulat|
 timealign|evproc/gt/timealign.py|tests/gt/test_timealign.py|
 evaluate-align|evproc/eval/align.py|tests/eval/test_align_parity.py tests/eval/test_evaluate.py|
 evt3-time|evproc/io/_evt3_kernel.py|tests/io/test_evt3.py tests/io/test_evt3_split.py tests/io/test_evt3_in_place.py|
@@ -38,7 +44,7 @@ dat-time|evproc/io/dat.py|tests/io/test_dat.py|
 store-index|evproc/store/reader.py|tests/store/test_store.py tests/store/test_direct_read.py|
 p3p|evproc/kernels/p3p.py|tests/geometry/test_p3p_pnp.py|
 pnp|evproc/kernels/pnp.py|tests/geometry/test_p3p_pnp.py|
-so3|evproc/kernels/so3.py|tests/geometry/test_ring_tri.py|
+so3|evproc/kernels/so3.py|tests/kernels/test_so3.py tests/geometry/test_ring_tri.py|
 ring-conic|evproc/kernels/ring_conic.py|tests/geometry/test_ring_tri.py|
 components|evproc/kernels/components.py|tests/kernels/test_components.py|
 frequency|evproc/kernels/frequency.py|tests/kernels/test_frequency.py|
@@ -51,7 +57,8 @@ if [ $# -eq 0 ]; then
 fi
 names=("$@")
 [ "${names[0]}" = all ] && mapfile -t names < <(echo "$TARGETS" | sed '/^$/d' | cut -d'|' -f1)
-[ -x "$BIN/cosmic-ray" ] || { echo "mutation.sh: cosmic-ray is not installed in $BIN (pip install -e '.[bench]')" >&2; exit 2; }
+"$PY" -c "import cosmic_ray" 2>/dev/null \
+    || { echo "mutation.sh: $PY cannot import cosmic_ray (pip install -e '.[bench]', or PYTHON=...)" >&2; exit 2; }
 
 # One mutant per operator site, the nearest wrong one (a + b -> a - b, a < b -> a <= b, ...):
 # the other replacements of the same site are almost always killed when the nearest one is, and
@@ -112,9 +119,9 @@ exclude-operators = [$EXCLUDE]
 lines = { "$module" = [${lines:-\"1-100000\"}] }
 EOF
     rm -f "$db"
-    "$BIN/cosmic-ray" init "$cfg" "$db" >/dev/null
-    "$BIN/cr-filter-operators" "$db" "$cfg"
-    "$BIN/cr-filter-lines" --config "$cfg" "$db"
+    "${CR[@]}" init "$cfg" "$db" >/dev/null
+    "${CR_FILTER_OPS[@]}" "$db" "$cfg"
+    "${CR_FILTER_LINES[@]}" --config "$cfg" "$db"
     # MUTATION_SAMPLE=N keeps N of the mutants, drawn with a fixed seed (the others are skipped).
     "$PY" - "$db" "${MUTATION_SAMPLE:-0}" "$name" <<'EOF'
 import random, sys
@@ -129,16 +136,16 @@ with use_db(sys.argv[1]) as db:
     print(f"{sys.argv[3]}: {min(keep, len(jobs))} of {len(jobs)} mutants to run")
 EOF
     [ -z "${MUTATION_COUNT_ONLY:-}" ] || { cd "$ROOT"; continue; }
-    if ! timeout "$PER_MUTANT_S" "$BIN/cosmic-ray" baseline "$cfg" >/dev/null 2>&1; then
+    if ! timeout "$PER_MUTANT_S" "${CR[@]}" baseline "$cfg" >/dev/null 2>&1; then
         echo "mutation.sh: $name: the tests fail on the unmutated source ($tests)" >&2; exit 1
     fi
     left=$((LIMIT_S - ($(date +%s) - start)))
     if [ "$left" -gt 0 ]; then
-        timeout "$left" "$BIN/cosmic-ray" exec "$cfg" "$db" || echo "$name: stopped at the time limit (MUTATION_LIMIT_S=$LIMIT_S)"
+        timeout "$left" "${CR[@]}" exec "$cfg" "$db" || echo "$name: stopped at the time limit (MUTATION_LIMIT_S=$LIMIT_S)"
     else
         echo "$name: no time left for mutants after the baseline (MUTATION_LIMIT_S=$LIMIT_S)"
     fi
-    "$BIN/cr-report" --show-diff --surviving-only "$db" >"$WORK/$name.txt" || true
+    "${CR_REPORT[@]}" --show-diff --surviving-only "$db" >"$WORK/$name.txt" || true
     echo "$name: $(tail -n 3 "$WORK/$name.txt" | tr '\n' ' ')  -> $WORK/$name.txt"
     cd "$ROOT"
 done

@@ -26,6 +26,9 @@ def test_umeyama_matches_evo(rng, with_scale):
     assert a.scale == pytest.approx(s_e, abs=1e-12)
     with pytest.raises(EvaluationError, match="degenerate"):
         umeyama(np.zeros((5, 3)), np.zeros((5, 3)), with_scale=False)
+    # Two pairs leave the rotation about their line free: refused by count, before any solve.
+    with pytest.raises(EvaluationError, match=r">= 3 point pairs, got 2"):
+        umeyama(x[:2], y[:2], with_scale=with_scale)
 
 
 def _evo_rmse(ref_path, est_path, align: str) -> float:

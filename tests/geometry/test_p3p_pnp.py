@@ -158,10 +158,18 @@ def test_pnp_robust_loss_rejects_an_outlier(rng):
 
 
 def test_pnp_too_few_points_invalid(rng):
-    b, X, _, _ = _pnp_problems(rng, 64, 6)
+    b, X, R, t = _pnp_problems(rng, 64, 6)
     mask = np.zeros((64, 6), bool)
     mask[:, :2] = True
     res = pnp(b, X, mask)
     assert not np.asarray(res.valid).any() and np.isfinite(np.asarray(res.R)).all()
     with pytest.raises(ValueError, match="pnp"):
         pnp(b[:, :2], X[:, :2])
+    # One problem without a batch axis, (N, 3): the docstring's (*, N, 3) with * empty.
+    one = pnp(b[0], X[0])
+    assert bool(one.valid)
+    np.testing.assert_allclose(np.asarray(one.R), R[0], atol=1e-8)
+    np.testing.assert_allclose(np.asarray(one.t), t[0], atol=1e-8)
+    for bad in (0.0, -0.5):
+        with pytest.raises(ValueError, match="initial_damping > 0"):
+            PnpSettings(initial_damping=bad)

@@ -135,6 +135,22 @@ def test_header_geometry_lie_and_truncation(tmp_path):
         fast(cut)
 
 
+@pytest.mark.parametrize("bad", [0x3 << 28 | 7, 0xC << 28 | 0x123, 0x8 << 28 | (40_000 - 20_000)])
+def test_errors_name_the_cause_the_literal_decoder_finds(tmp_path, bad):
+    # An undefined word type, or a TIME_HIGH stepping 20 000 x 64 us = 1.28 s back (past the 1 s a
+    # clock may step back): the message names the type (bits 31..28) or the step in us.
+    words = np.array([0x8 << 28 | 40_000, 1 << 28 | 5 << 22 | 10 << 11 | 20, bad], "<u4")
+    path = tmp_path / "e.raw"
+    path.write_bytes(HEADER + words.tobytes())
+    with pytest.raises(Corrupt) as want:
+        reference_decode(words.tobytes())
+    assert want.value.byte_offset == 8
+    cause = (f"undefined EVT 2.0 word type 0x{bad >> 28:X} \\(word 0x{bad:08X}\\)" if bad >> 28 != 8 else
+             f"time jumps {(40_000 - (bad & 0xFFFFFFF)) * 64} us back")
+    with pytest.raises(DecodeError, match=f"{cause}.*byte offset {len(HEADER) + 8}$"):
+        fast(path)
+
+
 class TestEvt2Conformance(ReaderConformance):
     reader_cls = Evt2Reader
     max_events_per_byte = 1

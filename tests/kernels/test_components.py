@@ -59,6 +59,9 @@ def test_overflow_flags(rng):
     labels, res = label_mask(mask, LabelSettings(max_components=10))
     assert bool(res.overflow) and int(res.n_components) == int(mask.sum())
     assert int(np.asarray(labels).max()) == 10 and int((np.asarray(labels) > 0).sum()) == 10
+    # The first 10 components keep scipy's (raster-first) labels; every other pixel is background 0.
+    ref, _ = ndi.label(mask)
+    np.testing.assert_array_equal(np.asarray(labels), np.where(ref <= 10, ref, 0))
     _, res2 = label_mask(np.ones((8, 8), bool), LabelSettings(), max_pixels=20)
     assert bool(res2.overflow)
     with pytest.raises(ValueError, match="connectivity"):

@@ -149,6 +149,18 @@ def test_binned_signal_and_goertzel_match_references(rng):
         assert_close(np.asarray(coherence[b]), np.abs(s_f) ** 2 / sel.sum() ** 2, what="coherence")
         assert int(best[b]) == int(np.argmax(np.abs(s_f)))
 
+    # blob_frequency's power and SNR from the numpy signal: the signed spectrum at the peak of the
+    # running-sum spectrum in the band, over the median signed power of the whole band.
+    band_s = SpectrumSettings(bin_us=bin_us, n_bins=bins, max_blobs=3, min_freq_hz=2000.0, max_freq_hz=60_000.0)
+    bf = blob_frequency(ch, segp, band_s)
+    spec = np.abs(np.fft.rfft(ref - ref.mean(-1, keepdims=True), axis=-1)) ** 2
+    kk = np.arange(spec.shape[-1])
+    band = (kk * 1e6 / (bin_us * bins) >= 2000.0) & (kk * 1e6 / (bin_us * bins) <= 60_000.0)
+    running = np.where(kk > 0, spec / np.where(kk > 0, 4 * np.sin(np.pi * kk / bins) ** 2, 1), 0)
+    line = spec[np.arange(3), np.argmax(np.where(band, running, -1), -1)]
+    assert_close(np.asarray(bf.power), line, what="blob power vs numpy rfft")
+    assert_close(np.asarray(bf.snr), line / np.median(spec[:, band], -1), what="blob SNR vs numpy median")
+
 
 def test_bad_shapes_raise(rng):
     ch = pad_events(np.arange(10), np.zeros(10), np.zeros(10), np.ones(10))

@@ -107,7 +107,8 @@ def test_read_window_reuses_cached_end_chunks_exactly(recording, rng):
 @pytest.mark.parametrize("window_us,halo_us", [(1000, 0), (2500, 700), (333, 5000), (10**8, 10)])
 def test_iter_windows_matches_brute_force(recording, rng, window_us, halo_us):
     store, events = recording
-    windows = list(store.iter_windows(window_us, halo_us=halo_us))
+    # halo_us=0 is also the default: no halo unless asked for (each event in one window).
+    windows = list(store.iter_windows(window_us, **({"halo_us": halo_us} if halo_us else {})))
     expected_starts = np.arange(events.t[0], events.t[-1] + 1, window_us)
     np.testing.assert_array_equal([w.t0_us for w in windows], expected_starts)
     assert windows[-1].t1_us == events.t[-1] + 1
@@ -129,6 +130,22 @@ def test_iter_windows_custom_range(recording, rng):
         assert_events_equal(w.events, events.take(mask))
     with pytest.raises(StoreError, match="window_us"):
         next(store.iter_windows(0))
+
+
+def test_iter_windows_starting_on_a_chunk_boundary(tmp_path, rng):
+    # One event per ms: every chunk's first event also starts an ms bin, so a window range that
+    # starts there restarts the stream buffer exactly at a chunk boundary (first event included).
+    n, c = 3000, 256
+    t = int(rng.integers(0, 10**9)) + 1000 * np.arange(n)
+    events = Events.from_arrays(t, rng.integers(0, W, n), rng.integers(0, H, n), rng.integers(0, 2, n))
+    store = write_store(tmp_path / "c.zarr", events, rng,
+                        settings=StoreSettings(chunk_events=c, ms_index_chunk=1000))
+    for k in (1, 4, 9):
+        t_start = int(t[k * c])
+        windows = list(store.iter_windows(3000, halo_us=0, t_start_us=t_start, t_end_us=t_start + 40_000))
+        assert windows[0].events.t[0] == t_start
+        for w in windows:
+            assert_events_equal(w.events, events.take((events.t >= w.t0_us) & (events.t < w.t1_us)))
 
 
 def test_plain_zarr_reads_store(recording):
