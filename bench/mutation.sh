@@ -128,7 +128,10 @@ import random, sys
 from cosmic_ray.work_db import use_db
 from cosmic_ray.work_item import WorkResult, WorkerOutcome
 with use_db(sys.argv[1]) as db:
-    jobs = sorted(item.job_id for item in db.pending_work_items)
+    # Ordered by what each mutant is (cosmic-ray's job ids are fresh random uuids at every init),
+    # so the same MUTATION_SAMPLE draws the same mutants of an unchanged module on every run.
+    key = lambda item: [(str(m.module_path), m.operator_name, m.occurrence) for m in item.mutations]
+    jobs = [item.job_id for item in sorted(db.pending_work_items, key=key)]
     keep = int(sys.argv[2]) or len(jobs)
     random.Random(20).shuffle(jobs)
     if keep < len(jobs):
