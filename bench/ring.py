@@ -163,8 +163,10 @@ def main() -> None:
         data = args.data or Path(tmp)
         data.mkdir(parents=True, exist_ok=True)
         # The base commit's detector with its own defaults (its median filter was on: 3 px).
-        detectors = {"base": (old_ring_module(Path(tmp)), {"median_px": 3}),
-                     "previous": (old_ring_module(Path(tmp), PREVIOUS_COMMIT), {}), "new": (new_ring, {})}
+        # The old detectors run today's ring_pose: the range cross-check (added after 666acfc) is off for them.
+        detectors = {"base": (old_ring_module(Path(tmp)), {"median_px": 3, "max_size_disagreement": 0.0}),
+                     "previous": (old_ring_module(Path(tmp), PREVIOUS_COMMIT), {"max_size_disagreement": 0.0}),
+                     "new": (new_ring, {})}
         t0 = time.perf_counter()
         sims = [scene_dir(data, r, args.duration, args.leds) for r in ranges]
         print(f"simulated {len(sims)} ring flights of {args.duration:g} s in {time.perf_counter() - t0:.1f} s")

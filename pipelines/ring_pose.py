@@ -132,6 +132,14 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
         return None
     s = 0.5 * model.diameter_m / radius
     c = centre * s
+    # The cut of the rays by a plane seen nearly edge-on is ill-conditioned: a small error of the
+    # normal from a far ring's 20-30 pixels scales the pose by 1.4 (the 24 m scene's first window,
+    # whose ellipse fit is off too). The extreme pixels' range (the papers' eq. (1)-(7)) does not
+    # depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is not reported.
+    if settings.max_size_disagreement > 0:
+        key_range = papers_pose(det, model)["distance_m"]
+        if abs(float(np.linalg.norm(c)) / key_range - 1.0) > settings.max_size_disagreement:
+            return None
     # The body origin sits on the ring axis at the marker's offset along the normal.
     origin = c - n * float(model.center_body_m @ model.normal_body)
     roll, pitch = roll_pitch(n)

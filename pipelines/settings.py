@@ -57,6 +57,10 @@ class RingSettings:
     (0: to all ring pixels, which biases the range on thick ring images), sectors."""
     method: Literal["conic", "papers"] = "conic"
     """Position from the exact conic (ellipse -> circle pose) or the papers' eq. (1)-(8)."""
+    max_size_disagreement: float = 0.35
+    """Conic method: no pose when its range differs from the papers' key-point range (eq. (7), extreme
+    pixels, known diameter) by more than this fraction (0 disables): the plane cut of a far, edge-on
+    ring is ill-conditioned, the extreme pixels are not, 1."""
     max_pixels: int = 65_536
     """Active pixels per window (capacity), px."""
     max_components: int = 64

@@ -39,3 +39,23 @@ def test_ring_crossing_the_beacon_gives_its_pose(tmp_path):
     truth = gt_positions(sim, np.array([window_us // 2]))[0]
     assert np.linalg.norm([row["x_m"] - truth[0], row["y_m"] - truth[1], row["z_m"] - truth[2]]) \
         < 0.25 * np.linalg.norm(truth)
+
+
+def test_far_edge_on_ring_gives_no_confident_wrong_conic_pose(tmp_path):
+    """At 24 m the first window's ring (30 pixels, nearly edge-on) cut by a slightly wrong plane put
+    the conic pose 37 % off; the extreme pixels' range disagrees, so the window gives no conic pose,
+    and the papers' pose stays."""
+    r = 24.0
+    sim = simulated(tmp_path, "ring", 0.1, range_m=r, altitude_m=0.5 + 0.35 * r, seed=7)
+    settings, model, ev = _setup(sim)
+    window_us, _ = ring_pipe.window_us_step(settings)
+    found = ring_pipe.find_ring(ev.slice(0, int(np.searchsorted(ev.t, window_us))), 0, settings, model)
+    assert found.ring is not None
+    truth = gt_positions(sim, np.array([window_us // 2]))[0]
+    for method in ("conic", "papers"):
+        row = ring_pose(found.ring, replace(settings, method=method), model)
+        if method == "papers":
+            assert row is not None
+        if row is not None:
+            err = np.linalg.norm([row["x_m"] - truth[0], row["y_m"] - truth[1], row["z_m"] - truth[2]])
+            assert err < 0.25 * np.linalg.norm(truth), (method, err)
