@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -63,7 +64,13 @@ def test_o1_second_run_into_a_busy_folder_refuses_naming_the_holder(sim, tmp_pat
     while not (out / LOCK_NAME).exists():
         assert first.poll() is None and time.monotonic() < deadline, first.communicate()
         time.sleep(0.02)
-    second = cli_run("run", str(_config(sim, out)), "--chunk-s", "0.1")
+    # The holder is paused while the second run starts: a warm run of this short flight can end
+    # before another process has imported evproc, and the lock must be held when it is looked at.
+    os.kill(first.pid, signal.SIGSTOP)
+    try:
+        second = cli_run("run", str(_config(sim, out)), "--chunk-s", "0.1")
+    finally:
+        os.kill(first.pid, signal.SIGCONT)
     line = _error_line(second, "is in use by evproc run pid", str(first.pid), socket.gethostname())
     assert "--chunk-s" not in line
     stdout, stderr = first.communicate(timeout=600)
