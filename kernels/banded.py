@@ -9,7 +9,7 @@ algorithm, i.e. a block LDL^T factorisation)::
 and the diagonal blocks of H^-1 follow by the backward recursion (Rauch-Tung-Striebel form of
 the block-tridiagonal inverse; Barfoot, State Estimation for Robotics, Sec. 3.2.3)::
 
-    C_(N-1) = S_(N-1)^-1,  C_k = S_k^-1 + S_k^-1 U_k C_(k+1) U_k^T S_k^-1
+    C_(N-1) = S_(N-1)^-1,  C_k = S_k^-1 + S_k^-1 U_k C_(k+1) U_k^T S_k^-1,  C_(k,k+1) = -S_k^-1 U_k C_(k+1)
 
 Both are ``lax.scan`` loops over the N blocks: cost O(N B^3), memory O(N B^2). Preconditions:
 H is symmetric positive definite (each S_k then is too; Cholesky factors are used for S_k^-1).
@@ -70,8 +70,12 @@ def solve(D: Array, U: Array, g: Array) -> Array:
     return x
 
 
-def diag_inverse(D: Array, U: Array) -> Array:
-    """Diagonal blocks (N, B, B) of H^-1 (the marginal covariances of a Gauss-Newton information matrix)."""
+def inverse_blocks(D: Array, U: Array) -> tuple[Array, Array]:
+    """Diagonal blocks (N, B, B) and upper off-diagonal blocks (N-1, B, B) of H^-1.
+
+    C_(k,k+1) = -S_k^-1 U_k C_(k+1) (the same backward recursion: the cross-covariance of
+    neighbouring states, which the variance components of factors that join two blocks need).
+    """
     _check(D, U)
     L = _factor(D, U)
     eye = jnp.eye(D.shape[1], dtype=D.dtype)
@@ -83,7 +87,12 @@ def diag_inverse(D: Array, U: Array) -> Array:
         G = Si @ Uk
         C = Si + G @ C_next @ G.T
         C = 0.5 * (C + C.T)
-        return C, C
+        return C, (C, -G @ C_next)
 
-    _, C = jax.lax.scan(backward, jnp.zeros_like(D[0]), (Sinv, Unext), reverse=True)
-    return C
+    _, (C, Cup) = jax.lax.scan(backward, jnp.zeros_like(D[0]), (Sinv, Unext), reverse=True)
+    return C, Cup[:-1]
+
+
+def diag_inverse(D: Array, U: Array) -> Array:
+    """Diagonal blocks (N, B, B) of H^-1 (the marginal covariances of a Gauss-Newton information matrix)."""
+    return inverse_blocks(D, U)[0]

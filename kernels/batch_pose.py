@@ -108,10 +108,11 @@ class Solution(NamedTuple):
     redundancy_meas: Array
     """Inlier measurement rows less the parameters they determine (tr of their share of H C), 1."""
     chi2_prior: Array
-    """Squared whitened motion-prior residuals, summed, 1."""
+    """(2,) squared whitened motion-prior residuals, summed: [translation, rotation], 1."""
     redundancy_prior: Array
-    """Motion-prior rows less the parameters they determine, 1. chi2 / redundancy of a group is its
-    variance factor (Foerstner 1979): 1 when the group's noise model is right."""
+    """(2,) motion-prior rows less the parameters they determine: [translation, rotation], 1.
+    chi2 / redundancy of a group is its variance factor (Foerstner 1979): 1 when the group's noise
+    model is right."""
 
 
 def retract(x: State, d: Array) -> State:
@@ -268,19 +269,15 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
     lam0 = jnp.asarray(settings.initial_damping, x0.t.dtype)
     init = (x0, cost0, D0, U0, g0, lam0, jnp.asarray(0), jnp.asarray(False))
     x, cost, D, U, _, _, it, _ = jax.lax.while_loop(cond, body, init)
-    cov = banded.diag_inverse(D, U)
+    cov, cov_up = banded.inverse_blocks(D, U)
     uv, _ = project(camera, jnp.einsum("nij,lj->nli", x.R, prob.points_m) + x.t[:, None, :])
     res = jnp.where(prob.mask[..., None], uv - prob.uv, 0.0)
-    # Variance components: tr(H C) = 12 N splits into the groups' shares; measurements and anchors
-    # touch one window each, so their shares need only the diagonal blocks of C.
-    (r, Jm), (e, _, _), (a, Jan) = _factors(camera, x, x0, prob, Linv, settings)
+    # Variance components (Foerstner 1979): a group's redundancy is its rows less its share
+    # tr(J_g^T J_g C) of the parameters. Measurements touch one window, so their share needs the
+    # diagonal blocks of C; a prior factor joins windows k, k+1, so its share also needs C_(k,k+1).
+    (r, Jm), (e, Ja, Jb), _ = _factors(camera, x, x0, prob, Linv, settings)
     s = jnp.sum(r * r, axis=-1)
     _, w = _rho(s, settings)
-    Hm = jnp.einsum("nl,nlai,nlaj->nij", w, Jm, Jm)
-    share_m = jnp.einsum("nij,nji->", Hm, cov[:, :6, :6])
-    share_a = jnp.einsum("nki,nkj,nji->", Jan, Jan, cov)
-    n_par = cov.shape[0] * STATE_DIM
-    red_p = e.size - (n_par - share_m - share_a)
     # The pixel group's variance factor from its inliers (whitened norm within loss_scale; all
     # measurements under l2): an outlier the robust loss discards adds ~loss_scale^2 to the chi^2
     # but nothing to what it determines, and would inflate the factor (a chi^2(2) passes 3 sigma
@@ -289,7 +286,15 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
     Hin = jnp.einsum("nl,nlai,nlaj->nij", jnp.where(inlier, w, 0.0), Jm, Jm)
     red_m = 2 * jnp.sum(inlier) - jnp.einsum("nij,nji->", Hin, cov[:, :6, :6])
     chi2_m = jnp.sum(jnp.where(inlier, s, 0.0))
-    return Solution(x, cost, it, cov, res, chi2_m, red_m, jnp.sum(e * e), red_p)
+    # Prior rows 0:6 are translation (position, velocity), 6:12 rotation (attitude, rate).
+    chi2_p, red_p = [], []
+    for rows in (slice(0, 6), slice(6, 12)):
+        A, B = Ja[:, rows], Jb[:, rows]
+        share = (jnp.einsum("nki,nkj,nji->", A, A, cov[:-1]) + jnp.einsum("nki,nkj,nji->", B, B, cov[1:])
+                 + 2 * jnp.einsum("nki,nkj,nij->", A, B, cov_up))
+        chi2_p.append(jnp.sum(e[:, rows] ** 2))
+        red_p.append(e[:, rows].size - share)
+    return Solution(x, cost, it, cov, res, chi2_m, red_m, jnp.stack(chi2_p), jnp.stack(red_p))
 
 
 def dense_normal_equations(camera: Camera, x: State, x0: State, prob: Problem, settings: BatchSettings):

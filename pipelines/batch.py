@@ -46,6 +46,7 @@ _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is to
 # redundancy understates them; lowered, the factor made the bounds overconfident (bench/RESULTS.md,
 # issue 17).
 _FACTOR_RANGE = (1.0, 100.0)
+_CONVERGED = 0.05  # a process-noise factor within this of 1 leaves the solution as it is
 
 SIGMA_COLUMNS = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_distance_m")
 """Per-pose 1-sigma marginal position uncertainty columns (camera frame axes and along the line of sight)."""
@@ -74,6 +75,10 @@ class BatchEstimatorSettings:
     """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
     configured widen the reported sigmas; 0: keep the configured noise, rounds."""
+    process_factor_range: tuple[float, float] = (1.0, 1.0)
+    """Bounds of the process-noise PSDs, estimated in the calibration rounds, relative to
+    ``accel_psd`` and ``angular_accel_psd``; (1, 1) keeps the configured ones (e.g. (0.01, 100):
+    estimate them from the flight; bench/RESULTS.md, issue 17, measures both), 1."""
     max_predict_s: float = 0.5
     """Windows farther than this from any window with an identified LED get no pose, s."""
     segment_s: float = 60.0
@@ -277,24 +282,33 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
                    angular_accel_psd=jnp.float64(settings.angular_accel_psd))
     x0 = State(*(jnp.asarray(ext(a), jnp.float64) for a in init))
     sol = solve_batch(camera, x0, prob, settings.solver)
-    scale_px = 1.0
+    scale_px, scale_psd = 1.0, np.ones(2)
     for _ in range(settings.calibration_rounds):
-        # Variance component of the pixel measurements (Foerstner 1979): their chi^2 over their
-        # redundancy estimates the factor their variances are off by. The motion prior's is not
-        # estimated: a flight's deviation from constant velocity is smooth, not white, so its chi^2
-        # would shrink the process noise and over-smooth.
+        # Variance components (Foerstner 1979): each group's chi^2 over its redundancy estimates the
+        # factor its variances are off by. Pixels: only raised (see _FACTOR_RANGE). Motion prior,
+        # translation and rotation apart: its PSDs are rescaled within ``process_factor_range`` of
+        # the configured ones, up or down (empirical Bayes on the process noise). Off by default: a
+        # flight's departure from constant velocity is smooth, not white, and centroid errors that
+        # persist over windows look like motion, so the estimate over-smooths (the 1-sigma bounds of
+        # 3-LED windows fell to 43 % on a simulated flight; bench/RESULTS.md, issue 17).
         red_m = float(sol.redundancy_meas)
-        if red_m < _MIN_REDUNDANCY:
-            break
-        f_m = float(np.clip(float(sol.chi2_meas) / red_m, *_FACTOR_RANGE))
-        if f_m == 1.0:  # the configured noise stands: a re-solve would repeat this solution
+        f_m = float(np.clip(float(sol.chi2_meas) / red_m, *_FACTOR_RANGE)) if red_m >= _MIN_REDUNDANCY else 1.0
+        red_p, chi2_p = np.asarray(sol.redundancy_prior), np.asarray(sol.chi2_prior)
+        raw = np.where(red_p >= _MIN_REDUNDANCY, chi2_p / np.maximum(red_p, 1e-12), 1.0)
+        new_psd = np.clip(scale_psd * raw, *settings.process_factor_range)
+        f_p = new_psd / scale_psd
+        if f_m == 1.0 and np.all(np.abs(f_p - 1.0) <= _CONVERGED):  # a re-solve would repeat this solution
             break
         scale_px *= np.sqrt(f_m)
-        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m))
+        scale_psd = new_psd
+        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m),
+                             accel_psd=jnp.float64(settings.accel_psd * scale_psd[0]),
+                             angular_accel_psd=jnp.float64(settings.angular_accel_psd * scale_psd[1]))
         sol = solve_batch(camera, sol.state, prob, settings.solver)
     return {"t": np.asarray(sol.state.t)[:n], "R": np.asarray(sol.state.R)[:n], "v": np.asarray(sol.state.v)[:n],
             "w": np.asarray(sol.state.w)[:n], "cov": np.asarray(sol.cov)[:n], "res": np.asarray(sol.residual_px)[:n],
-            "iterations": int(sol.iterations), "pixel_scale": scale_px}
+            "iterations": int(sol.iterations), "pixel_scale": scale_px,
+            "process_scale": tuple(float(f) for f in scale_psd)}
 
 
 def stitch(parts: list[dict[str, np.ndarray]], bounds: list[tuple[int, int, int, int]]) -> dict[str, np.ndarray]:

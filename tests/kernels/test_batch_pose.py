@@ -38,6 +38,11 @@ def test_banded_solve_and_inverse_match_dense(rng, n, b):
     Hinv = np.linalg.inv(H)
     for k in range(n):
         np.testing.assert_allclose(C[k], Hinv[k * b:(k + 1) * b, k * b:(k + 1) * b], rtol=1e-9, atol=1e-12)
+    _, Cup = banded.inverse_blocks(D, U)
+    Cup = np.asarray(Cup)
+    assert Cup.shape == (n - 1, b, b)
+    for k in range(n - 1):
+        np.testing.assert_allclose(Cup[k], Hinv[k * b:(k + 1) * b, (k + 1) * b:(k + 2) * b], rtol=1e-9, atol=1e-12)
 
 
 def test_banded_rejects_bad_shapes():
@@ -147,9 +152,12 @@ def test_covariance_is_the_dense_inverse_and_steps_match_dense_solve(rng):
     ref = least_squares(_numpy_residuals, z0, args=(x0, prob, f, cx, cy, s, False), xtol=1e-14, ftol=1e-14,
                         gtol=1e-14, max_nfev=200)
     Cref = np.linalg.inv(ref.jac.T @ ref.jac)
-    # The groups' redundancies add up to rows - parameters (the anchors' share is ~0).
+    # The groups' redundancies add up to rows - parameters (the anchors' share is ~0); each prior
+    # group's share is computed on its own (with the neighbours' cross-covariance), so the sum checks it.
     rows = 2 * prob.mask.sum() + 12 * (n - 1)
-    total = float(sol.redundancy_meas + sol.redundancy_prior)
+    assert sol.redundancy_prior.shape == (2,) and sol.chi2_prior.shape == (2,)
+    assert np.all(np.asarray(sol.redundancy_prior) > 0)
+    total = float(sol.redundancy_meas + np.sum(sol.redundancy_prior))
     assert abs(total - (rows - 12 * n)) < 1e-3 * rows
     for k in range(n):
         np.testing.assert_allclose(cov[k][:3, :3], Cref[12 * k:12 * k + 3, 12 * k:12 * k + 3], rtol=2e-3)

@@ -115,6 +115,24 @@ def test_segmented_solve_equals_the_whole_flight_solve(rng):
     assert np.all(diff <= 0.25 * sigma), (diff / sigma).max()
 
 
+def test_process_noise_is_estimated_within_its_bounds_only_when_asked(rng):
+    n = 120
+    _, _, rows, blobs, model, _ = _flight(rng, n)
+    prob = batch.build_problem(rows, blobs, model.led_ids, SETTINGS)
+
+    def scale(**kw):
+        out = batch.solve_segment(model.camera, LEDS, prob.t_us, prob.uv, prob.sigma_px, prob.mask, prob.init,
+                                  replace(SETTINGS, **kw))
+        return np.asarray(out["process_scale"])
+
+    np.testing.assert_array_equal(scale(), [1.0, 1.0])  # the default keeps the configured PSDs
+    # This flight's accelerations (~1 m/s^2, ~0.2 rad/s^2, smooth) are far below the configured
+    # 4 m^2/s^3 and 1 rad^2/s^3: the estimate lowers both PSDs, and stops at the bound.
+    free = scale(process_factor_range=(1e-4, 100.0), calibration_rounds=6)
+    assert np.all(free < 0.5) and np.all(free >= 1e-4), free
+    np.testing.assert_allclose(scale(process_factor_range=(0.5, 2.0)), [0.5, 0.5])
+
+
 def test_segments_tile_the_windows():
     b = batch.segments(10, 4, 2)
     assert b == [(0, 6, 0, 4), (2, 10, 4, 8), (6, 10, 8, 10)]
