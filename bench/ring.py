@@ -3,8 +3,9 @@
 Simulates short ``ring`` flights (the preset's distractors: 100/120 Hz mains lamps, a static 43 Hz
 beacon, a 33 Hz strobe crossing the view, 96 discrete ring LEDs or ``--leds``) at several ranges,
 then runs on every window the detector of the base commit c0ff1eb (``detect_ring``, read with
-``git show`` into a temporary module: the anchor, measured in the same run), that of the previous
-commit 666acfc (read the same way) and today's, each
+``git show`` into a temporary module: the anchor, measured in the same run), "previous": today's
+with ``dot_radius`` off (the key points uncorrected for the LED dots' image radius, as at ec81387),
+and today's, each
 followed by both pose methods (the papers' extreme points, the exact conic). Per detector and
 method it prints, over the windows with the ring in view (visibility.csv at the window centre):
 - pose %: windows that gave a pose;
@@ -164,8 +165,9 @@ def main() -> None:
         data.mkdir(parents=True, exist_ok=True)
         # The base commit's detector with its own defaults (its median filter was on: 3 px).
         # The old detectors run today's ring_pose: the range cross-check (added after 666acfc) is off for them.
-        detectors = {"base": (old_ring_module(Path(tmp)), {"median_px": 3, "max_size_disagreement": 0.0}),
-                     "previous": (old_ring_module(Path(tmp), PREVIOUS_COMMIT), {"max_size_disagreement": 0.0}),
+        detectors = {"base": (old_ring_module(Path(tmp)), {"median_px": 3, "max_size_disagreement": 0.0,
+                                                            "dot_radius": False}),
+                     "previous": (new_ring, {"dot_radius": False}),
                      "new": (new_ring, {})}
         t0 = time.perf_counter()
         sims = [scene_dir(data, r, args.duration, args.leds) for r in ranges]

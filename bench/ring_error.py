@@ -25,7 +25,7 @@ from evproc.calib import load_camchain
 from evproc.gt.geodesy import load_camera_pose
 from evproc.kernels.camera import project
 from evproc.pipelines import ring as ring_pipe
-from evproc.pipelines.ring_pose import band_midline, ellipse_conic, ring_pose
+from evproc.pipelines.ring_pose import band_midline, ellipse_conic, ring_pose, tip_dot_radius
 from evproc.pipelines.settings import RingSettings
 from evproc.pipelines.windows import iter_window_events
 from evproc.sim.marker import load_marker
@@ -75,6 +75,7 @@ def run(sim: Path, settings: RingSettings) -> list[dict]:
         row = dict(range_m=float(np.linalg.norm(p)), speed=float(np.linalg.norm(p1 - p0) / (window_us * 1e-6)),
                    motion_px=float(np.linalg.norm(c01[1] - c01[0])), true_dx=extent_x(q_true),
                    pix_dx=float(det.right[0] - det.left[0]))
+        row["dot_dx"] = row["pix_dx"] + 1.0 - tip_dot_radius(det.pixels_xy, "left") - tip_dot_radius(det.pixels_xy, "right")
         q_mid = ellipse_conic(band_midline(det.pixels_xy, settings.midline_angles))
         row["mid_dx"] = extent_x(q_mid) if q_mid is not None else np.nan
         los = p / np.linalg.norm(p)
@@ -97,14 +98,15 @@ def main() -> None:
     ap.add_argument("--ranges", default="3,5,12,24", help="path-centre ranges, m (comma-separated)")
     ap.add_argument("--data", type=Path, default=None, help="simulations folder (default: a temp dir)")
     ap.add_argument("--quiet", action="store_true", help="medians only")
+    ap.add_argument("--no-dot-radius", action="store_true", help="without the LED dot radius correction")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data or Path(tmp)
-        keys = ("range_m", "speed", "motion_px", "true_dx", "pix_dx", "mid_dx", "papers_along", "papers_across",
+        keys = ("range_m", "speed", "motion_px", "true_dx", "pix_dx", "dot_dx", "mid_dx", "papers_along", "papers_across",
                 "conic_along", "conic_across")
         print(" ".join(f"{k:>13}" for k in keys))
         for r in (float(v) for v in args.ranges.split(",")):
-            rows = run(scene_dir(data, r, args.duration), RingSettings())
+            rows = run(scene_dir(data, r, args.duration), RingSettings(dot_radius=not args.no_dot_radius))
             if not args.quiet:
                 for row in rows:
                     print(" ".join(f"{row[k]:13.2f}" for k in keys))

@@ -137,7 +137,7 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     # whose ellipse fit is off too). The extreme pixels' range (the papers' eq. (1)-(7)) does not
     # depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is not reported.
     if settings.max_size_disagreement > 0:
-        key_range = papers_pose(det, model)["distance_m"]
+        key_range = papers_pose(det, model, dot_radius=False)["distance_m"]
         if abs(float(np.linalg.norm(c)) / key_range - 1.0) > settings.max_size_disagreement:
             return None
     # The body origin sits on the ring axis at the marker's offset along the normal.
@@ -159,14 +159,51 @@ def field_of_view(camera) -> tuple[float, float]:
     return (float(np.arccos(np.clip(b[0] @ b[1], -1, 1))), float(np.arccos(np.clip(b[2] @ b[3], -1, 1))))
 
 
-def papers_pose(det, model) -> dict[str, float]:
+def tip_dot_radius(xy: np.ndarray, side: str) -> float:
+    """Image radius (px) of the LED dot that makes the ring's extreme pixel on ``side`` (left/right).
+
+    A bright dot fires pixels out to a radius r beyond its centre, so the extreme pixel lies r
+    outside the ring's centre line. r is read from the band's own profile at that end: walking
+    inwards column by column from the extreme pixel's outer edge, a disc's half-thickness across
+    the column, sqrt(s (2 r - s)) at distance s, exceeds s until s = r, its centre. r is where the
+    distance s first reaches the largest half-thickness seen so far (the running maximum bridges
+    columns a sparse dot left empty), interpolated between columns. A thin ellipse tip without
+    dots gives r ~ 0 (its half-thickness b sqrt(2 s / a) meets s at 2 b^2 / a). Columns are
+    counted from the extreme pixel's centre plus half a pixel (its outer edge).
+    """
+    x = xy[:, 0] if side == "left" else -xy[:, 0]
+    col = np.rint(x - x.min()).astype(np.int64)
+    n_col = int(col.max()) + 1
+    lo, hi = np.full(n_col, np.inf), np.full(n_col, -np.inf)
+    np.minimum.at(lo, col, xy[:, 1])
+    np.maximum.at(hi, col, xy[:, 1])
+    thick = np.where(np.isfinite(lo), 0.5 * (hi - lo + 1.0), 0.0)
+    half = np.maximum.accumulate(thick)
+    s = np.arange(n_col) + 0.5
+    d = half - s
+    k = int(np.argmax(d < 0)) if np.any(d < 0) else n_col - 1
+    r = float(s[k]) if d[k] >= 0 else float(s[k - 1] + (s[k] - s[k - 1]) * d[k - 1] / (d[k - 1] - d[k]))
+    # A band dilated by the dot is at least 2 r thick in every column; scattered pixels (a far,
+    # sparse ring) are not a band: r is at most the median half-thickness over the whole span.
+    return min(r, float(np.median(thick)))
+
+
+def papers_pose(det, model, dot_radius: bool = True) -> dict[str, float]:
     """ring-marker-localization-and-attitude.txt eq. (1)-(15) (``evproc.kernels.ring_papers``).
 
     Key points are the extreme ring pixels; the papers' (x, y, z) of eq. (8) has y up and is
     returned in the camera frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
     """
     fov_h, fov_v = field_of_view(model.camera)
-    kp = KeyPoints(u_left=det.left[0], v_left=det.left[1], u_right=det.right[0], v_right=det.right[1],
+    u_left, u_right = float(det.left[0]), float(det.right[0])
+    if dot_radius:
+        # Eq. (1)-(7) take X_L, X_R on the ring's centre line (the LED centres); the extreme pixels
+        # lie one dot image radius beyond it (plus the half pixel of the pixel's own extent).
+        u_left += tip_dot_radius(det.pixels_xy, "left") - 0.5
+        u_right -= tip_dot_radius(det.pixels_xy, "right") - 0.5
+        if not u_right > u_left:
+            u_left, u_right = float(det.left[0]), float(det.right[0])
+    kp = KeyPoints(u_left=u_left, v_left=det.left[1], u_right=u_right, v_right=det.right[1],
                    v_top=det.top[1], v_bottom=det.bottom[1])
     out = papers_ring_pose(kp, width_px=model.camera.width, height_px=model.camera.height, hfov_rad=fov_h,
                            vfov_rad=fov_v, diameter_m=model.diameter_m)
@@ -179,4 +216,4 @@ def ring_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     """Pose row fields for one detection with the configured method."""
     if settings.method == "conic":
         return conic_pose(det, settings, model)
-    return papers_pose(det, model)
+    return papers_pose(det, model, dot_radius=settings.dot_radius)

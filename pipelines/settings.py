@@ -57,6 +57,10 @@ class RingSettings:
     (0: to all ring pixels, which biases the range on thick ring images), sectors."""
     method: Literal["conic", "papers"] = "conic"
     """Position from the exact conic (ellipse -> circle pose) or the papers' eq. (1)-(8)."""
+    dot_radius: bool = True
+    """Papers' method: move the extreme pixels X_L, X_R inwards by the LED dot's image radius measured
+    at each end of the band (``ring_pose.tip_dot_radius``) before eq. (1)-(7); the extreme pixels of a
+    nearly edge-on ring lie a dot radius beyond its LED circle (range 10-15 % short without it)."""
     max_size_disagreement: float = 0.35
     """Conic method: no pose when its range differs from the papers' key-point range (eq. (7), extreme
     pixels, known diameter) by more than this fraction (0 disables): the plane cut of a far, edge-on
