@@ -45,7 +45,6 @@ from evproc.sim.scenes import make_scene, ring_leds_marker
 from evproc.store import open_store
 
 BASE_COMMIT = "c0ff1eb"
-PREVIOUS_COMMIT = "666acfc"  # the pipeline before the re-measure of mixed components
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -164,7 +163,7 @@ def main() -> None:
         data = args.data or Path(tmp)
         data.mkdir(parents=True, exist_ok=True)
         # The base commit's detector with its own defaults (its median filter was on: 3 px).
-        # The old detectors run today's ring_pose: the range cross-check (added after 666acfc) is off for them.
+        # The base detector runs today's ring_pose with the range cross-check and the dot radius correction off.
         detectors = {"base": (old_ring_module(Path(tmp)), {"median_px": 3, "max_size_disagreement": 0.0,
                                                             "dot_radius": False}),
                      "previous": (new_ring, {"dot_radius": False}),
