@@ -106,8 +106,7 @@ class ProgramCache:
             # result, so no other computation of theirs runs meanwhile).
             c0 = time.process_time()
             if self.folder is None:
-                jitted = prog.jitted
-                call = lambda *xs: jitted(*jax.tree.unflatten(treedef, xs), **static)  # noqa: E731
+                call = _plain(prog, treedef, static)
             else:
                 call = self._load_or_export(prog, leaves, treedef, static)
             out = call(*leaves)
@@ -140,8 +139,7 @@ class ProgramCache:
             self.stats["fallbacks"] += 1
             _log.warning("evproc: %s runs as plain jit (not exportable: %s: %s)", prog.name, type(exc).__name__,
                          str(exc).splitlines()[0] if str(exc) else "")
-            jitted = prog.jitted
-            return lambda *xs: jitted(*jax.tree.unflatten(treedef, xs), **static)
+            return _plain(prog, treedef, static)
         self.stats["misses"] += 1
         self._write(path, key, blob)
         self.stats["export_s"] += time.perf_counter() - t0
@@ -184,6 +182,12 @@ class ProgramCache:
                 raise
         except OSError as exc:  # a read-only or full cache folder costs speed, not results
             _log.warning("evproc: cannot write exported program %s: %s", path, exc)
+
+
+def _plain(prog: Program, treedef, static: dict):
+    """``prog``'s plain jitted function as a caller of flattened arguments."""
+    jitted = prog.jitted
+    return lambda *xs: jitted(*jax.tree.unflatten(treedef, xs), **static)
 
 
 _ACTIVE: ProgramCache | None = None
