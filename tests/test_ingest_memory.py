@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pytest
+from ingest_peak import ingest_peak_mib
 
 from evproc.events import Events
 from evproc.io.evt3_writer import Evt3Writer
@@ -38,15 +35,6 @@ def _repeated_recording(tmp_path, rng, repeats: int):
     return path, int(t[-1]) + (repeats - 1) * WRAP_US
 
 
-def _ingest_peak_mib(src, out) -> tuple[float, str]:
-    code = ("import sys; from pathlib import Path; from evproc.ingest import ingest; "
-            "r = ingest([Path(sys.argv[1])], Path(sys.argv[2]), progress=False); print(r.events)")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(src), str(out)], stdout=subprocess.PIPE, text=True)
-    stdout = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)  # this child's own peak RSS, not the test session's
-    assert os.waitstatus_to_exitcode(status) == 0
-    return usage.ru_maxrss / 1024, stdout.strip()
-
 
 @pytest.mark.slow
 def test_ingest_peak_memory_independent_of_file_size(tmp_path, rng):
@@ -54,8 +42,8 @@ def test_ingest_peak_memory_independent_of_file_size(tmp_path, rng):
 
     small, _ = _repeated_recording(tmp_path, rng, 4)    # 16 Mi events, ~85 MB: more than one 64 MiB read
     big, t_last = _repeated_recording(tmp_path, rng, 16)  # 64 Mi events, ~340 MB
-    peak_small, n_small = _ingest_peak_mib(small, tmp_path / "small.zarr")
-    peak_big, n_big = _ingest_peak_mib(big, tmp_path / "big.zarr")
+    peak_small, n_small = ingest_peak_mib(small, tmp_path / "small.zarr")
+    peak_big, n_big = ingest_peak_mib(big, tmp_path / "big.zarr")
     assert int(n_small) == 4 * BATCH_EVENTS and int(n_big) == 16 * BATCH_EVENTS
     store = open_store(tmp_path / "big.zarr")
     assert store.n_events == 16 * BATCH_EVENTS and store.t_last_us == t_last

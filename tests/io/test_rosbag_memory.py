@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from bag_samples import event_packet, typestore
+from ingest_peak import ingest_peak_mib
 from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
 
 from evproc.events import Events
@@ -17,17 +14,6 @@ from evproc.io.raw_header import read_header
 
 PACKET_BYTES = 64 * 1024
 WRAP_US = 1 << 24
-
-
-def _ingest_peak_mib(src, out) -> tuple[float, str]:
-    """Peak RSS (MiB) of a child process that ingests ``src``, and what it printed (the event count)."""
-    code = ("import sys; from pathlib import Path; from evproc.ingest import ingest; "
-            "r = ingest([Path(sys.argv[1])], Path(sys.argv[2]), progress=False); print(r.events)")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(src), str(out)], stdout=subprocess.PIPE, text=True)
-    stdout = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)  # this child's own peak RSS, not the test session's
-    assert os.waitstatus_to_exitcode(status) == 0
-    return usage.ru_maxrss / 1024, stdout.strip()
 
 
 def _bag(tmp_path, rng, repeats: int):
@@ -55,8 +41,8 @@ def _bag(tmp_path, rng, repeats: int):
 @pytest.mark.slow
 def test_bag_ingest_peak_memory_independent_of_bag_size(tmp_path, rng):
     small, big = _bag(tmp_path, rng, 2), _bag(tmp_path, rng, 12)
-    peak_small, n_small = _ingest_peak_mib(small, tmp_path / "small.zarr")
-    peak_big, n_big = _ingest_peak_mib(big, tmp_path / "big.zarr")
+    peak_small, n_small = ingest_peak_mib(small, tmp_path / "small.zarr")
+    peak_big, n_big = ingest_peak_mib(big, tmp_path / "big.zarr")
     assert int(n_big) == 6 * int(n_small) == 12 * (1 << 22)
     # Measured: 441 MiB peak for the 46 MiB bag and for the 277 MiB bag.
     assert peak_big < peak_small + 48, (peak_small, peak_big)
