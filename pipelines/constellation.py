@@ -114,9 +114,16 @@ def _stages(settings: ConstellationSettings, model: ConstellationModel, max_pixe
     )
 
 
+FILTER_BLOCK = 1 << 14
+"""Events per step of the pre-filter's loops: a window's events are counted and looked up in
+blocks of this many, only as many blocks as it has events, so the filter's work follows the
+window's event count while its compiled program depends only on the capacity."""
+
+
 @program(static_argnames=("width", "height", "min_samples", "prefilter"))
 def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, prefilter: bool):
-    """Which of (N,) padded events (first n real) sit on a pixel that can pass ``pixel_frequency``.
+    """Which of (C,) events (first n real, C a multiple of FILTER_BLOCK) sit on a pixel that can
+    pass ``pixel_frequency``.
 
     ``pixel_frequency`` pools the period samples of a pixel's ON and OFF bursts; each sample is a
     burst start preceded by a burst start of the same pixel and polarity, so a pixel with c_on ON
@@ -130,50 +137,71 @@ def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, pref
     would wrap; the table's sum then falls short of the events counted, and only then (a hot
     pixel with >= 65 536 events in one window) is the window counted again in int32.
 
-    Returns ``(keep (N,) bool, n_pixels () int32)``: the pixels that can pass (``prefilter``) or
+    Events are counted and looked up in ceil(n / FILTER_BLOCK) blocks (a loop with a trip count
+    known only at run time): entries past n are never read, whatever they hold, and one program
+    serves every window up to the capacity C (one per power of two, see :func:`_filter_capacity`).
+
+    Returns ``(keep (C,) bool, n_pixels () int32)``: the pixels that can pass (``prefilter``) or
     that have events (not ``prefilter``), each a full-sensor pass, so only the one needed is made.
     """
     n_pix = width * height
-    xi, yi = x.astype(jnp.int32), y.astype(jnp.int32)
-    inside = (jnp.arange(x.shape[0]) < n) & (xi < width) & (yi < height)
-    pix = jnp.where(inside, yi * width + xi, n_pix)
-    key = pix * 2 + (p != 0).astype(jnp.int32)
+    block = min(FILTER_BLOCK, x.shape[0])
+    n_blocks = (n + block - 1) // block
+
+    def keys(i):
+        """(inside (B,) bool, pixel (B,) int32, key (B,) int32) of block i."""
+        sl = [jax.lax.dynamic_slice_in_dim(a, i * block, block) for a in (x, y, p)]
+        xi, yi = sl[0].astype(jnp.int32), sl[1].astype(jnp.int32)
+        inside = (i * block + jnp.arange(block) < n) & (xi < width) & (yi < height)
+        pix = jnp.where(inside, yi * width + xi, n_pix)
+        return inside, pix, pix * 2 + (sl[2] != 0).astype(jnp.int32)
 
     def passing(dtype):
-        cnt = scatter_1d(jnp.zeros(2 * n_pix, dtype), key, jnp.ones((), dtype), op="add").reshape(n_pix, 2)
+        def count(i, carry):
+            cnt, n_in = carry
+            inside, _, key = keys(i)
+            return (scatter_1d(cnt, key, jnp.ones((), dtype), op="add"),
+                    n_in + jnp.sum(inside, dtype=jnp.int32))
+
+        cnt, n_in = jax.lax.fori_loop(0, n_blocks, count, (jnp.zeros(2 * n_pix, dtype), jnp.zeros((), jnp.int32)))
+        cnt = cnt.reshape(n_pix, 2)
         c_off, c_on = cnt[:, 0].astype(jnp.int32), cnt[:, 1].astype(jnp.int32)
         if prefilter:
             can = jnp.maximum(c_off - 1, 0) + jnp.maximum(c_on - 1, 0) >= min_samples
         else:
             can = c_off + c_on > 0
-        return can, jnp.sum(cnt, dtype=jnp.int32)
+        return can, jnp.sum(cnt, dtype=jnp.int32), n_in
 
-    can, counted = passing(jnp.uint16)
-    can = jax.lax.cond(counted != jnp.sum(inside, dtype=jnp.int32), lambda: passing(jnp.int32)[0], lambda: can)
+    can, counted, n_in = passing(jnp.uint16)
+    can = jax.lax.cond(counted != n_in, lambda: passing(jnp.int32)[0], lambda: can)
     n_pixels = jnp.sum(can, dtype=jnp.int32)
-    if not prefilter:
-        return inside, n_pixels
-    return inside & gather_1d(can, jnp.minimum(pix, n_pix - 1)), n_pixels
+
+    def look_up(i, keep):
+        inside, pix, _ = keys(i)
+        if prefilter:
+            inside &= gather_1d(can, jnp.minimum(pix, n_pix - 1))
+        return jax.lax.dynamic_update_slice_in_dim(keep, inside, i * block, 0)
+
+    return jax.lax.fori_loop(0, n_blocks, look_up, jnp.zeros(x.shape[0], bool)), n_pixels
 
 
-def _filter_size(n: int, min_size: int) -> int:
-    """Padded length of a window for the pre-filter: n rounded up to 1/4 of its octave.
-
-    The filter is one small program per length. Steps of 1/4 octave (<= 25 % padding, 10.6 % on
-    average over a 20 s uvdar flight) instead of 1/8 (<= 12.5 %, 4.7 %) halve the lengths a flight
-    needs (16 -> 8 there), and each length costs every process ~0.15 CPU-s to load
-    (bench/RESULTS.md); the extra padding costs less than that per 1000 windows.
-    """
-    n = max(int(n), int(min_size), 1)
-    step = max(1 << max(n.bit_length() - 3, 0), 1024)
-    return -(-n // step) * step
+def _filter_capacity(n: int, min_size: int) -> int:
+    """Length of the pre-filter's input for a window of n events: the power of two >= n (and >=
+    min_size, FILTER_BLOCK). The filter's loops stop at the last block holding events, so the
+    capacity costs only the host copy of the window into it; with one program per power of two a
+    20 s uvdar flight (windows of 34-123 k events) needs 2 pre-filter programs instead of the 8 of
+    lengths padded to 1/4 octave, each of which costs every process ~0.15 CPU-s to load
+    (bench/RESULTS.md)."""
+    n = max(int(n), int(min_size), FILTER_BLOCK)
+    return 1 << (n - 1).bit_length()
 
 
 def _plan(ev: Events, s: ConstellationSettings, width: int, height: int, prefilter: bool) -> tuple[Events, int]:
     """(events detection needs, pixel capacity that holds all of their pixels) of one window."""
     n = len(ev)
-    size = _filter_size(n, s.min_bucket_events)
-    x, y, p = (np.zeros(size, a.dtype) for a in (ev.x, ev.y, ev.p))
+    size = _filter_capacity(n, s.min_bucket_events)
+    # Entries past n are never read by the filter: no need to clear them.
+    x, y, p = (np.empty(size, a.dtype) for a in (ev.x, ev.y, ev.p))
     x[:n], y[:n], p[:n] = ev.x, ev.y, ev.p
     keep, n_pixels = jax.device_get(_pixel_filter(x, y, p, n, width=width, height=height,
                                                   min_samples=max(s.min_periods, 1), prefilter=prefilter))

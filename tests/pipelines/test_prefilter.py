@@ -13,7 +13,8 @@ from evproc.events import Events
 from evproc.kernels._static import pad_events
 from evproc.kernels.counting import event_slots
 from evproc.kernels.frequency import IntervalSettings, pixel_frequency
-from evproc.pipelines.constellation import _plan, model_from_marker, process_chunk, validate
+from evproc.pipelines.constellation import (FILTER_BLOCK, _filter_capacity, _pixel_filter, _plan, model_from_marker,
+                                           process_chunk, validate)
 from evproc.pipelines.settings import ConstellationSettings
 
 from simdata import simulated
@@ -86,6 +87,23 @@ def test_filter_exact_when_a_hot_pixel_wraps_the_small_counters(rng, hot):
     assert cap >= max(n_can, 16)
     _, cap_all = _plan(ev, s, width, height, prefilter=False)
     assert n_active <= cap_all < 2 * n_active
+
+
+def test_filter_reads_only_the_blocks_and_events_it_was_given(rng):
+    """Several loop blocks, n not a multiple of the block, and whatever the capacity holds past n
+    (here copies of real events, which would add samples if they were counted) ignored."""
+    width, height = 50, 40
+    ev = _near_threshold_events(rng, 3 * FILTER_BLOCK // 4 + 77, width, height, 20_000)
+    n = len(ev)
+    assert n % FILTER_BLOCK and n > 2 * FILTER_BLOCK
+    keep, n_can, _ = _reference_keep(ev, width, height, 3)
+    size = _filter_capacity(n, 1024)
+    assert size >= n and size & (size - 1) == 0
+    x, y, p = (np.resize(a, size) for a in (ev.x, ev.y, ev.p))  # the tail repeats the window's events
+    got, n_pixels = _pixel_filter(x, y, p, n, width=width, height=height, min_samples=3, prefilter=True)
+    got = np.asarray(got)
+    np.testing.assert_array_equal(got[:n], keep)
+    assert not got[n:].any() and int(n_pixels) == n_can
 
 
 def test_pixels_dropped_never_get_a_frequency(rng):
