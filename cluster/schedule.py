@@ -64,8 +64,11 @@ class ScheduleSettings:
     """Show a progress bar over chunks on stderr."""
     host: str = "127.0.0.1"
     """Interface the local scheduler, workers and dashboard bind to (loopback unless told)."""
+    dashboard: bool = False
+    """Serve a local cluster's dask dashboard (needs bokeh); off unless asked: importing bokeh and
+    serving the dashboard cost the client ~0.6-0.9 CPU-s of every run (bench/RESULTS.md)."""
     dashboard_port: int = 0
-    """Local dashboard port; 0: any free port."""
+    """Local dashboard port (with ``dashboard``); 0: any free port."""
     connect_timeout_s: float = 30.0
     """Time to wait for a remote scheduler and its first worker, s."""
 
@@ -263,6 +266,9 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
             cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host=s.host,
                 dashboard_address=f"{s.host}:{s.dashboard_port}",
+                # Without the dashboard the scheduler still serves its plain HTTP routes (health,
+                # metrics) on this address, not bokeh's pages.
+                scheduler_kwargs={"dashboard": s.dashboard},
                 env=worker_environment(s.worker), silence_logs=40,
             )
         where = f"local:{n} workers"
@@ -282,7 +288,7 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
             for addr, notes in client.run(environment_notes).items():
                 for note in notes:
                     say(f"dask worker {addr}: {note}")
-            dashboard = _dashboard(client)
+            dashboard = _dashboard(client) if cluster is None or s.dashboard else None
             if dashboard and importlib.util.find_spec("bokeh") is None:
                 dashboard += " (status pages need bokeh>=3.1 installed on the scheduler)"
             say(f"dask: {where}; dashboard: {dashboard or 'not served'}")

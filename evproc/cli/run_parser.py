@@ -36,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true",
                         help="replace existing outputs and recompute every chunk (empties OUT/chunks/)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--dashboard", action="store_true", help="serve the local cluster's dask dashboard (bokeh)")
 
 
 def _flags_to_dict(args: argparse.Namespace) -> dict:
@@ -55,6 +56,8 @@ def _apply_overrides(config, args: argparse.Namespace):
         schedule = replace(schedule, n_workers=args.workers)
     if args.no_progress:
         schedule = replace(schedule, progress=False)
+    if args.dashboard:
+        schedule = replace(schedule, dashboard=True)
     partition = replace(config.partition, chunk_s=args.chunk_s) if args.chunk_s is not None else config.partition
     return replace(config, schedule=schedule, partition=partition,
                    overwrite=config.overwrite or args.overwrite)

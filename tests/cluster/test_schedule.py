@@ -82,7 +82,8 @@ def test_local_cluster_default_path(rng, tmp_path):
     messages = []
     res = run_chunks(fn, chunks, out_dir=tmp_path, job_key="k",
                      settings=ScheduleSettings(n_workers=1, progress=False), log=messages.append)
-    assert res.where == "local:1 workers" and "dashboard" in messages[0]
+    assert res.where == "local:1 workers" and "dashboard: not served" in messages[0]
+    assert res.dashboard is None  # served only when asked (schedule.dashboard)
     assert set(merge_tables(res.paths)["pid"].tolist()) != {os.getpid()}
 
 

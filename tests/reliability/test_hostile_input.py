@@ -142,7 +142,7 @@ def test_local_cluster_binds_to_loopback(tmp_path):
     from evproc.cluster.partition import Chunk
     from evproc.cluster.schedule import ScheduleSettings, run_chunks
 
-    s = ScheduleSettings(n_workers=1, progress=False)
+    s = ScheduleSettings(n_workers=1, progress=False, dashboard=True)
     assert s.host == "127.0.0.1" and s.scheduler is None
     report, main_pid = str(tmp_path / "listening.json"), os.getpid()
 
@@ -163,5 +163,4 @@ def test_local_cluster_binds_to_loopback(tmp_path):
     pids = {pid for pid, _, _ in got["sockets"]}
     assert main_pid in pids and got["worker"] in pids, got  # the scheduler's and the worker's listeners
     assert {ip for _, ip, _ in got["sockets"]} == {"127.0.0.1"}, got["sockets"]
-    if res.dashboard:
-        assert res.dashboard.startswith("http://127.0.0.1:"), res.dashboard
+    assert res.dashboard and res.dashboard.startswith("http://127.0.0.1:"), res.dashboard
