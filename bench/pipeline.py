@@ -11,7 +11,9 @@ thread (as a local dask worker runs), each stage's CPU time (``time.process_time
 its own, in the order the pipeline runs them: the store read, the pre-filter (``_plan``), each
 detection kernel compiled alone on the window's layout, and the pose step; then ``process_chunk``
 as a whole on the same windows (the figure that counts; the stages alone do not add up to it
-exactly, since the detection program fuses across kernel boundaries). The real-time line is the
+exactly, since the detection program fuses across kernel boundaries), with the pre-filter and the
+detection program timed again inside it, so that "pose + Python" is what that call spent besides
+them. The real-time line is the
 window step: one core keeps up when a window costs less CPU than its step; ``evproc run`` with
 two workers on two cores needs under two steps per window (less the client's ~2 %).
 
@@ -28,6 +30,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -101,6 +104,29 @@ def stage_times(ev, t0, s: ConstellationSettings, model) -> dict[str, float]:
     return times
 
 
+@contextlib.contextmanager
+def _timed(module, names: tuple[str, ...]):
+    """Replace ``module``'s functions ``names`` by wrappers that add their ``CLOCK`` seconds (device
+    work included) to the yielded dict, by name; restored on exit."""
+    spent: dict[str, float] = {}
+    originals = {n: getattr(module, n) for n in names}
+
+    def wrap(name, fn):
+        def timed(*args, **kwargs):
+            out, sec = cpu(lambda: fn(*args, **kwargs))
+            spent[name] = spent.get(name, 0.0) + sec
+            return out
+        return timed
+
+    for n, fn in originals.items():
+        setattr(module, n, wrap(n, fn))
+    try:
+        yield spent
+    finally:
+        for n, fn in originals.items():
+            setattr(module, n, fn)
+
+
 def run_case(name: str, folder: Path, n_windows: int, skip_windows: int) -> dict:
     from evproc.calib import load_camchain
     from evproc.sim.marker import load_marker
@@ -116,10 +142,12 @@ def run_case(name: str, folder: Path, n_windows: int, skip_windows: int) -> dict
     starts = [t_start + k * step_us for k in range(n_windows)]
     rows: dict[str, list[float]] = {}
     n_ev, n_kept = [], []
-    # A task reads its whole chunk at once: the read's cost per window is that of one span read.
-    span = [store.read_window(starts[0], starts[-1] + window_us) for _ in range(2)]
-    _, t_span = cpu(lambda: store.read_window(starts[0], starts[-1] + window_us))
-    del span
+    # A task reads its whole chunk at once: the read's cost per window is that of one span read,
+    # in a process past its first read (which pays the first touch of its buffers once), the
+    # previous span freed as a task's is: the median of three.
+    store.read_window(starts[0], starts[-1] + window_us)
+    t_span = float(np.median([cpu(lambda: store.read_window(starts[0], starts[-1] + window_us))[1]
+                              for _ in range(3)]))
     for warm in (True, False):  # the first pass compiles every layout the windows need
         for t0 in starts:
             ev = store.read_window(t0, t0 + window_us)
@@ -130,16 +158,19 @@ def run_case(name: str, folder: Path, n_windows: int, skip_windows: int) -> dict
             n_kept.append(len(pipe._plan(ev, s, camera.width, camera.height, True)[0]))
             for k, v in times.items():
                 rows.setdefault(k, []).append(v)
-    whole = []
-    for warm in (True, False):
-        for t0 in starts:
-            ev = store.read_window(t0, t0 + window_us)
-            table, c = cpu(lambda: pipe.process_chunk(ev, t0_us=t0, n_windows=1, settings=s, model=model))
-            if not warm:
-                whole.append(c + t_span / n_windows)
-    rows["pose + Python (process_chunk - prefilter - detection)"] = list(
-        np.array(whole) - t_span / n_windows - np.array(rows["prefilter"])
-        - np.array(rows.get("detection program", [0.0] * len(whole))))
+    whole, inside = [], []
+    with _timed(pipe, ("_plan", "_detect_batch")) as spent:
+        for warm in (True, False):
+            for t0 in starts:
+                ev = store.read_window(t0, t0 + window_us)
+                spent.clear()
+                table, c = cpu(lambda: pipe.process_chunk(ev, t0_us=t0, n_windows=1, settings=s, model=model))
+                if not warm:
+                    whole.append(c + t_span / n_windows)
+                    inside.append(c - sum(spent.values()))
+    # Timed inside the same process_chunk call (not as the stages above minus the whole): the rest
+    # of the window's CPU is the pose, the per-blob Python and the padding and transfers.
+    rows["pose + Python (process_chunk - its prefilter and detection calls)"] = inside
     return {"name": name, "folder": folder, "rows": rows, "whole": whole, "n_ev": n_ev, "n_kept": n_kept,
             "step_us": step_us}
 
@@ -179,9 +210,10 @@ def main() -> None:
     if not args.no_pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, [sorted(os.sched_getaffinity(0))[0]])
     args.work.mkdir(parents=True, exist_ok=True)
-    from evproc.cluster.workers import enable_jax_cache
+    from evproc.cluster.workers import enable_jax_cache, limit_heap_growth
 
     enable_jax_cache()
+    limit_heap_growth()  # the malloc thresholds a dask worker runs with
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     for c in cases:
         if c not in CASES:
