@@ -33,8 +33,8 @@ from distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 
 from evproc.cluster.partition import Chunk
-from evproc.cluster.workers import (PinCpus, WorkerEnvironment, WorkerSettings, check_start_method, compile_stats,
-                                    dask_config, environment_notes, worker_environment)
+from evproc.cluster.workers import (PinCpus, WorkerEnvironment, WorkerSettings, apply_environment, check_start_method,
+                                    compile_stats, dask_config, environment_notes, worker_environment)
 from evproc.errors import ClusterError, EvprocError
 from evproc.fileio import atomic_write_bytes
 
@@ -69,6 +69,12 @@ class ScheduleSettings:
     serving the dashboard cost the client ~0.6-0.9 CPU-s of every run (bench/RESULTS.md)."""
     dashboard_port: int = 0
     """Local dashboard port (with ``dashboard``); 0: any free port."""
+    threads: bool = False
+    """Local cluster: run its ``n_workers`` as threads of this process (one dask worker) instead of
+    worker processes, so imports, program loading and the cluster's start are paid once, not per
+    worker (a noise-dense 3 s flight on 2 cores: 19 -> 11 CPU-s, bench/RESULTS.md). The windows'
+    Python parts then share one interpreter lock, and a crash of one chunk's native code ends the
+    whole run (processes: dask reschedules a lost worker's chunks)."""
     connect_timeout_s: float = 30.0
     """Time to wait for a remote scheduler and its first worker, s."""
 
@@ -262,16 +268,23 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
     cluster = None
     if s.scheduler is None:
         n = s.n_workers if s.n_workers is not None else (os.cpu_count() or 1)
-        with dask.config.set(dask_config(s.worker)):
-            cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, host=s.host,
-                dashboard_address=f"{s.host}:{s.dashboard_port}",
-                # Without the dashboard the scheduler still serves its plain HTTP routes (health,
-                # metrics) on this address, not bokeh's pages.
-                scheduler_kwargs={"dashboard": s.dashboard},
-                env=worker_environment(s.worker), silence_logs=40,
-            )
-        where = f"local:{n} workers"
+        # Without the dashboard the scheduler still serves its plain HTTP routes (health, metrics)
+        # on this address, not bokeh's pages.
+        common = dict(host=s.host, dashboard_address=f"{s.host}:{s.dashboard_port}",
+                      scheduler_kwargs={"dashboard": s.dashboard}, silence_logs=40)
+        if s.threads:
+            # This process is the worker: its environment is set here, before the chunks' first
+            # JAX computation (only the XLA flags cannot follow once JAX has started).
+            if any("XLA_FLAGS" in note for note in apply_environment(s.worker)):
+                say(f"schedule: JAX started in this process before its local cluster: the threads run with its "
+                    f"XLA flags, not XLA_FLAGS='{worker_environment(s.worker)['XLA_FLAGS']}'")
+            cluster = LocalCluster(n_workers=1, threads_per_worker=n, processes=False, protocol="tcp", **common)
+            where = f"local:{n} threads"
+        else:
+            with dask.config.set(dask_config(s.worker)):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       env=worker_environment(s.worker), **common)
+            where = f"local:{n} workers"
     else:
         where = s.scheduler
     try:
@@ -280,11 +293,12 @@ def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, sa
         except (OSError, TimeoutError) as exc:
             raise ClusterError(f"schedule: cannot reach scheduler {s.scheduler}: {exc}") from exc
         with client:
-            if cluster is not None and s.worker.pin_cpus and hasattr(os, "sched_getaffinity"):
+            if cluster is not None and not s.threads and s.worker.pin_cpus and hasattr(os, "sched_getaffinity"):
                 client.register_plugin(PinCpus(s.worker.threads, sorted(os.sched_getaffinity(0))))
             # Every worker, local or not, gets the environment a local worker starts with (as far
             # as a running process can), the compilation cache and its hit counter included.
-            client.register_plugin(WorkerEnvironment(s.worker))
+            if not s.threads:
+                client.register_plugin(WorkerEnvironment(s.worker))
             for addr, notes in client.run(environment_notes).items():
                 for note in notes:
                     say(f"dask worker {addr}: {note}")

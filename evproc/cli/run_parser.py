@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replace existing outputs and recompute every chunk (empties OUT/chunks/)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--dashboard", action="store_true", help="serve the local cluster's dask dashboard (bokeh)")
+    parser.add_argument("--threads", action="store_true",
+                        help="run the local cluster's workers as threads of this process, not processes")
 
 
 def _flags_to_dict(args: argparse.Namespace) -> dict:
@@ -58,6 +60,8 @@ def _apply_overrides(config, args: argparse.Namespace):
         schedule = replace(schedule, progress=False)
     if args.dashboard:
         schedule = replace(schedule, dashboard=True)
+    if args.threads:
+        schedule = replace(schedule, threads=True)
     partition = replace(config.partition, chunk_s=args.chunk_s) if args.chunk_s is not None else config.partition
     return replace(config, schedule=schedule, partition=partition,
                    overwrite=config.overwrite or args.overwrite)

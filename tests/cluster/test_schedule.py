@@ -87,6 +87,33 @@ def test_local_cluster_default_path(rng, tmp_path):
     assert set(merge_tables(res.paths)["pid"].tolist()) != {os.getpid()}
 
 
+def test_local_cluster_of_threads_runs_in_this_process(rng, tmp_path):
+    """schedule.threads: one dask worker with n threads inside this process, same tables as in-process."""
+    import threading
+
+    t, chunks = _job(rng, 4)
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US, delay_s=0.2)
+    seen = tmp_path / "threads.txt"
+
+    def traced(chunk):  # dask ships a copy of the function even to threads: record in a file
+        with open(seen, "a") as fh:
+            fh.write(f"{threading.get_ident()}\n")
+        return fn(chunk)
+
+    res = run_chunks(traced, chunks, out_dir=tmp_path / "threads", job_key="k",
+                     settings=ScheduleSettings(n_workers=2, threads=True, progress=False), log=lambda m: None)
+    ref = run_chunks(fn, chunks, out_dir=tmp_path / "inproc", job_key="k",
+                     settings=ScheduleSettings(n_workers=0, progress=False), log=lambda m: None)
+    assert res.where == "local:2 threads" and res.dashboard is None
+    got, want = merge_tables(res.paths), merge_tables(ref.paths)
+    assert set(got["pid"].tolist()) == {os.getpid()}
+    for k in ("t0_us", "n"):
+        np.testing.assert_array_equal(got[k], want[k])
+    idents = set(seen.read_text().split())
+    assert str(threading.get_ident()) not in idents and len(idents) == 2  # two worker threads, not the caller's
+    assert list(res.compile_stats) == ["worker-0"]
+
+
 def test_other_job_key_starts_afresh(rng, tmp_path):
     t, chunks = _job(rng, 3)
     fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US)
