@@ -227,7 +227,7 @@ _SCALAR_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(), inserte
 
 
 def scatter_1d(table: jax.Array, index: jax.Array, updates, *, op: str = "set") -> jax.Array:
-    """``table.at[index].set(updates, mode="drop")`` (or ``.add`` / ``.min`` with ``op``) for a 1-D
+    """``table.at[index].set(updates, mode="drop")`` (or ``.add`` / ``.min`` / ``.max`` with ``op``) for a 1-D
     table and an index array of any shape.
 
     ``jnp``'s ``.at[]`` lowers to a scatter of ``(N, 1)`` windows; a scatter of scalars (the index
@@ -235,7 +235,8 @@ def scatter_1d(table: jax.Array, index: jax.Array, updates, *, op: str = "set") 
     random int32 indices: set 4.3 -> 3.2 ms, add 3.0 -> 2.1 ms). Out-of-range indices are dropped.
     """
     updates = jnp.broadcast_to(jnp.asarray(updates, table.dtype), index.shape)
-    scatter = {"set": jax.lax.scatter, "add": jax.lax.scatter_add, "min": jax.lax.scatter_min}[op]
+    scatter = {"set": jax.lax.scatter, "add": jax.lax.scatter_add, "min": jax.lax.scatter_min,
+               "max": jax.lax.scatter_max}[op]
     return scatter(table, index[..., None], updates, _SCALAR_SCATTER, mode=jax.lax.GatherScatterMode.FILL_OR_DROP)
 
 

@@ -116,8 +116,8 @@ def active_pixels(pix: jax.Array, keep: jax.Array, n_pix: int, max_pixels: int):
     n_words = -(-n_pix // 32)
     target = jnp.where(keep, pix, n_words * 32)  # out of range: dropped
     occupied = scatter_1d(jnp.zeros(n_words * 32, jnp.bool_), target, keep)  # keep: no (N,) True array
-    words, before, n_active = _rank_table(occupied)
-    rank, _ = _rank(words, before, pix, n_pix)
+    words, before, n_active = rank_table(occupied)
+    rank, _ = bit_rank(words, before, pix, n_pix)
     slot = jnp.where(keep & (rank < max_pixels), rank, max_pixels).astype(jnp.int32)
     if pix.shape[0] >= 2 * n_pix:
         # Dense chunks: write each active pixel's id once, from the set bits of the words (n_pix
@@ -136,7 +136,7 @@ def active_pixels(pix: jax.Array, keep: jax.Array, n_pix: int, max_pixels: int):
     return ids, slot, n_active
 
 
-def _rank_table(occupied: jax.Array):
+def rank_table(occupied: jax.Array):
     """``(n_words * 32,)`` bool -> (words (n_words,) uint32, before (n_words,) int32 set bits in
     earlier words, total () int32)."""
     words = pack_bits(occupied)
@@ -145,7 +145,7 @@ def _rank_table(occupied: jax.Array):
     return words, before, before[-1] + per_word[-1]
 
 
-def _rank(words, before, pix, n_pix):
+def bit_rank(words, before, pix, n_pix):
     """Set bits before position ``pix`` and whether ``pix`` itself is set, per ``(N,)`` entry.
 
     The rank of an active pixel is the number of active pixels before it. Packing the occupancy
@@ -272,6 +272,6 @@ def event_slots(chunk: EventChunk, pixel_ids: jax.Array, width: int, height: int
     # instead of a binary search per event).
     listed = jnp.where(pixel_ids < n_pix, pixel_ids, n_words * 32)
     occupied = scatter_1d(jnp.zeros(n_words * 32, jnp.bool_), listed, True)
-    words, before, _ = _rank_table(occupied)
-    rank, present = _rank(words, before, pix, n_pix)
+    words, before, _ = rank_table(occupied)
+    rank, present = bit_rank(words, before, pix, n_pix)
     return jnp.where(inside & present & (rank < P), rank, P).astype(jnp.int32)

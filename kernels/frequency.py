@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._static import EventChunk, check_chunk, gather_1d, prefix_count, scatter_1d
+from .counting import bit_rank, rank_table
 
 
 @jax.tree_util.register_dataclass
@@ -46,7 +47,8 @@ class IntervalSettings:
     """Agreeing period samples needed to report a frequency."""
 
 
-def pixel_frequency(chunk: EventChunk, slot: jax.Array, settings: IntervalSettings, *, max_pixels: int):
+def pixel_frequency(chunk: EventChunk, slot: jax.Array, settings: IntervalSettings, *, max_pixels: int,
+                    span_us: int | None = None, cell_us: int | None = None):
     """Frequency of each active pixel from same-polarity inter-burst intervals.
 
     Args:
@@ -55,30 +57,93 @@ def pixel_frequency(chunk: EventChunk, slot: jax.Array, settings: IntervalSettin
             :func:`evproc.kernels.counting.event_slots`.
         settings: interval limits.
         max_pixels: static active-list capacity ``P`` (``CountSettings.max_pixels``).
+        span_us, cell_us: static, both or neither. Given, the events are grouped by (pixel,
+            polarity, cell of ``cell_us``) instead of sorted (see :func:`_cells`): exact when every
+            kept event has ``0 <= t_rel < span_us`` and ``cell_us - 1 <= 0.5e6 / max_freq_hz`` (no
+            burst starts inside a cell), which the program checks, sorting the events otherwise.
 
     Returns:
         ``(freq_hz (P,) float64, 0 where undetermined; n_agree (P,) int32 agreeing periods)``.
     """
     check_chunk("pixel_frequency", chunk, slot=jnp.asarray(slot))
-    return _pixel_frequency(chunk, jnp.asarray(slot, jnp.int32), settings, max_pixels)
+    if (span_us is None) != (cell_us is None) or (cell_us is not None and (int(cell_us) < 1 or int(span_us) < 1)):
+        raise ValueError(f"pixel_frequency: span_us and cell_us must be given together, both >= 1 "
+                         f"(got {span_us!r}, {cell_us!r})")
+    cells = None if span_us is None else (int(span_us), int(cell_us))
+    return _pixel_frequency(chunk, jnp.asarray(slot, jnp.int32), settings, max_pixels, cells)
 
 
-@partial(jax.jit, static_argnums=(3,))
-def _pixel_frequency(chunk, slot, settings, max_pixels):
+@partial(jax.jit, static_argnums=(3, 4))
+def _pixel_frequency(chunk, slot, settings, max_pixels, cells):
     P = max_pixels
-    s = settings
     keep = chunk.valid & (slot < P)
     key = jnp.where(keep, slot * 2 + (chunk.p != 0).astype(jnp.int32), 2 * P)
-    # One int64 key (pixel-polarity high, time low) sorts ~6x faster on CPU than two int32 keys.
     t32 = chunk.t_rel.astype(jnp.int32)
+    n = t32.shape[0]
+    if cells is None or 2 * P * -(-cells[0] // cells[1]) > 16 * n:
+        return _interval_median(*_sorted_events(key, t32), P, settings)
+    span_us, cell_us = cells
+    fits = ~jnp.any(keep & ((t32 < 0) | (t32 >= span_us))) & (cell_us - 1 <= 0.5 * (1e6 / settings.max_freq_hz))
+    return jax.lax.cond(fits, lambda: _cells(key, t32, P, span_us, cell_us, settings),
+                        lambda: _interval_median(*_sorted_events(key, t32), P, settings))
+
+
+def _sorted_events(key, t32):
+    """(key, first time, last time) of each event sorted by (key, time); the key 2P (skip) sorts last."""
+    # One int64 key (pixel-polarity high, time low) sorts ~6x faster on CPU than two int32 keys.
     bias = jnp.int64(1 << 31)  # t_rel may be negative (halo events): shift it into [0, 2**32)
     packed = jax.lax.sort((key.astype(jnp.int64) << 32) | (t32.astype(jnp.int64) + bias))
-    ks = (packed >> 32).astype(jnp.int32)
     ts = ((packed & 0xFFFFFFFF) - bias).astype(jnp.int32)
+    return (packed >> 32).astype(jnp.int32), ts, ts
+
+
+def _cells(key, t32, P, span_us, cell_us, settings):
+    """The burst analysis on (key, cell) groups instead of sorted events.
+
+    Within a cell of ``cell_us`` consecutive microseconds two events of one pixel and polarity
+    are at most ``cell_us - 1 <= 0.5 * min period`` apart, so only a cell's first event can start
+    a burst, and it does when the last event of the key's previous occupied cell is more than
+    half a period earlier. The occupied cells, ranked in (key, cell) order through a bit table
+    (a counting sort: no comparison sort), carry their first and last event time; the result of
+    :func:`_interval_median` on them is that on every event sorted (LED-dense windows hold ~2.7
+    events per occupied cell). The list is compacted into the smallest of N/4, N/2 or N entries
+    that holds the occupied cells.
+    """
+    n = t32.shape[0]
+    n_time = -(-span_us // cell_us)
+    n_cells = 2 * P * n_time
+    n_words = -(-n_cells // 32)
+    ok = key < 2 * P
+    cell = jnp.where(ok, key * n_time + t32 // cell_us, n_words * 32)
+    occupied = scatter_1d(jnp.zeros(n_words * 32, jnp.bool_), cell, ok)
+    words, before, n_occupied = rank_table(occupied)
+    rank, _ = bit_rank(words, before, jnp.minimum(cell, n_cells - 1), n_cells)
+    # (key, time) in one int64: the minimum of a cell is its first event, the maximum its last.
+    packed = (key.astype(jnp.int64) << 32) | t32.astype(jnp.int64)
+
+    def compacted(size):
+        def run():
+            dest = jnp.where(ok, rank, size)
+            lo = scatter_1d(jnp.full(size, jnp.int64(2 * P) << 32, jnp.int64), dest, packed, op="min")
+            hi = scatter_1d(jnp.zeros(size, jnp.int64), dest, packed, op="max")
+            ks = (lo >> 32).astype(jnp.int32)
+            return _interval_median(ks, (lo & 0xFFFFFFFF).astype(jnp.int32), (hi & 0xFFFFFFFF).astype(jnp.int32),
+                                    P, settings)
+        return run
+
+    sizes = sorted({max(n // 4, 1), max(n // 2, 1), n})
+    tier = sum((n_occupied > c).astype(jnp.int32) for c in sizes[:-1])
+    return jax.lax.switch(tier, [compacted(c) for c in sizes])
+
+
+def _interval_median(ks, ts, te, P, settings):
+    """Frequency per pixel from (n,) burst groups sorted by (key, time): key ``ks`` (pixel * 2 +
+    polarity; 2P = none), first event time ``ts`` and last ``te`` (a single event: ts = te)."""
+    s = settings
     n = ks.shape[0]
     idx = jnp.arange(n, dtype=jnp.int32)
     first = jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
-    gap = jnp.concatenate([jnp.zeros(1, jnp.int32), ts[1:] - ts[:-1]])
+    gap = jnp.concatenate([jnp.zeros(1, jnp.int32), ts[1:] - te[:-1]])
     min_period_us = 1e6 / s.max_freq_hz
     start = (ks < 2 * P) & (first | (gap > 0.5 * min_period_us))
     # Previous burst start of the same key: exclusive running max of start indices, built as "the
@@ -88,15 +153,16 @@ def _pixel_frequency(chunk, slot, settings, max_pixels):
     kth = scatter_1d(jnp.zeros(n, jnp.int32), jnp.where(start, n_start - 1, n), idx)
     last_start = jnp.where(n_start > 0, gather_1d(kth, n_start - 1), -1)
     prev = jnp.concatenate([jnp.full(1, -1, jnp.int32), last_start[:-1]])
-    has_prev = start & ~first & (prev >= 0) & (ks[jnp.maximum(prev, 0)] == ks)
-    per_us = ts - ts[jnp.maximum(prev, 0)]
+    prev0 = jnp.maximum(prev, 0)
+    has_prev = start & ~first & (prev >= 0) & (gather_1d(ks, prev0) == ks)
+    per_us = ts - gather_1d(ts, prev0)
     period = per_us.astype(jnp.float64)
     ok = has_prev & (period >= min_period_us) & (period <= 1e6 / s.min_freq_hz)
     pix = jnp.where(ok, ks // 2, P)
     # Segmented median: sort the samples by (pixel, period); pixel p's samples start at off[p].
     # Periods are whole microseconds below 2**31: pack (pixel, period) into one int64 key as above.
     # Only the samples are sorted (burst starts after another: 21-27 % of the events of an LED-
-    # or noise-dense window), compacted in order into the smallest of N/4, N/2 or N entries that
+    # or noise-dense window), compacted in order into the smallest of n/4, n/2 or n entries that
     # holds them. They arrive grouped by pixel (ks is sorted), unsorted only within a pixel.
     group = jnp.minimum(ks // 2, P)
     cnt = jax.ops.segment_sum(ok.astype(jnp.int32), pix, num_segments=P + 1)[:P]
