@@ -264,10 +264,27 @@ def blob_frequency(chunk: EventChunk, segment: jax.Array, settings: SpectrumSett
 @jax.jit(static_argnames=("settings",))
 def _blob_frequency(chunk, segment, settings):
     s = settings
-    sig = _binned(chunk, segment, s)
-    n_ev = jax.ops.segment_sum(
-        (chunk.valid & (chunk.t_rel // s.bin_us < s.n_bins)).astype(jnp.int32),
-        jnp.clip(segment, 0, s.max_blobs + 1), num_segments=s.max_blobs + 2)[1:-1]
+    return _spectrum_peak(_binned(chunk, segment, s), blob_events(chunk, segment, s), s)
+
+
+def blob_events(chunk: EventChunk, segment: jax.Array, settings: SpectrumSettings) -> jax.Array:
+    """``(max_blobs,)`` int32 events of each blob with ``t_rel // bin_us < n_bins`` (BlobFrequency.n_events)."""
+    s = settings
+    return jax.ops.segment_sum((chunk.valid & (chunk.t_rel // s.bin_us < s.n_bins)).astype(jnp.int32),
+                               jnp.clip(segment, 0, s.max_blobs + 1), num_segments=s.max_blobs + 2)[1:-1]
+
+
+def signal_blob_frequency(signal: jax.Array, n_events: jax.Array, settings: SpectrumSettings) -> BlobFrequency:
+    """:func:`blob_frequency` from ``(B, n_bins)`` binned signals (:func:`binned_signal`'s rows, or
+    fewer of them) and their ``(B,)`` event counts (:func:`blob_events`); the same arithmetic."""
+    if signal.ndim != 2 or signal.shape[1] != settings.n_bins or jnp.shape(n_events) != signal.shape[:1]:
+        raise ValueError(f"signal_blob_frequency: need signal (B, {settings.n_bins}) and n_events (B,), got "
+                         f"{signal.shape}, {jnp.shape(n_events)}")
+    return _spectrum_peak(jnp.asarray(signal, jnp.float64), jnp.asarray(n_events, jnp.int32), settings)
+
+
+@jax.jit(static_argnames=("s",))
+def _spectrum_peak(sig, n_ev, s):
     spec = jnp.abs(jnp.fft.rfft(sig - sig.mean(axis=-1, keepdims=True), axis=-1)) ** 2
     # Spectrum of the circular running sum of S (the on/off state): |S_k|^2 / (2 sin(pi k / n))^2.
     kk = jnp.arange(spec.shape[-1])

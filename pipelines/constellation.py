@@ -34,7 +34,9 @@ from evproc.kernels._static import EventChunk, bucket_size, gather_1d, pad_event
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
 from evproc.kernels.counting import CountSettings, count_windows, event_slots
-from evproc.kernels.frequency import IntervalSettings, SpectrumSettings, blob_frequency, pixel_frequency, tone_bank
+from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, blob_events, blob_frequency, pixel_frequency,
+                                      signal_blob_frequency, tone_bank)
+from evproc.kernels.tones import blob_signal, signal_tone_bank
 from evproc.pipelines.pose import solve_constellation
 from evproc.pipelines.programs import program
 from evproc.pipelines.settings import ConstellationSettings
@@ -96,6 +98,8 @@ class _Stages:
     label: LabelSettings
     spectrum: SpectrumSettings
     band_tolerance: float
+    cell_us: int
+    """pixel_frequency's cell: the widest with no burst start inside (cell_us - 1 <= half the shortest period)."""
 
 
 def _stages(settings: ConstellationSettings, model: ConstellationModel, max_pixels: int) -> _Stages:
@@ -111,6 +115,7 @@ def _stages(settings: ConstellationSettings, model: ConstellationModel, max_pixe
         spectrum=SpectrumSettings(bin_us=s.spectrum_bin_us, n_bins=n_bins, max_blobs=s.max_blobs,
                                   min_freq_hz=f_lo * 0.5, max_freq_hz=f_hi * 1.5),
         band_tolerance=s.band_tolerance,
+        cell_us=int(0.5 * (1e6 / (f_hi * (1 + s.band_tolerance)))) + 1,
     )
 
 
@@ -191,25 +196,65 @@ def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str
     counts = jax.vmap(lambda c: count_windows(c, st.count))(chunks)
     ids = counts.pixel_ids
     slot = jax.vmap(lambda c, i: event_slots(c, i, w, h))(chunks, ids)
-    # One call per row, not vmap: pixel_frequency picks its sort size with lax.switch, which vmap
-    # would turn into running every branch (the LED-dense window then cost 5 ms more, not 1.7 less).
-    pix_f = jnp.stack([pixel_frequency(jax.tree.map(lambda a: a[i], chunks), slot[i], st.interval, max_pixels=P)[0]
-                       for i in range(slot.shape[0])])
+    # One call per row, not vmap: the kernels below pick sizes with lax.switch / lax.cond, which
+    # vmap would turn into running every branch (the LED-dense window then cost 5 ms more).
+    rows = [jax.tree.map(lambda a: a[i], chunks) for i in range(slot.shape[0])]
+    pix_f = jnp.stack([pixel_frequency(c, slot[i], st.interval, max_pixels=P, span_us=st.count.span_us,
+                                       cell_us=st.cell_us)[0] for i, c in enumerate(rows)])
     near = jnp.abs(pix_f[..., None] - led_f) <= st.band_tolerance * led_f
     keep = counts.valid & jnp.any(near, axis=-1)
     # Labelling and statistics take the window axis natively (one graph, flat scatters).
     lab = label_pixels(ids, keep, w, h, st.label)
     stats = component_stats(ids, lab.labels, counts.both[:, 0], w, h, M, jnp.float64)
     seg = jnp.where(slot < P, jnp.take_along_axis(lab.labels, jnp.minimum(slot, P - 1), axis=1), 0)
-    best, coherence, snr = jax.vmap(lambda c, g: tone_bank(c, g, led_f, M))(chunks, seg)
-    spec = jax.vmap(lambda c, g: blob_frequency(c, g, st.spectrum))(chunks, seg)
-    pick = best[..., None]
+    blobs = [_blob_frequencies(c, seg[i], led_f, st) for i, c in enumerate(rows)]
+    best, coherence, snr, freq_hz, n_events = (jnp.stack(a) for a in zip(*blobs))
     return {
         "n": jnp.minimum(lab.n_components, M), "overflow": lab.overflow | counts.overflow.reshape(-1),
-        "xy": stats.weighted_centroid_xy, "area_px": stats.area_px, "n_events": spec.n_events,
-        "freq_hz": spec.freq_hz, "best": best, "coherence": jnp.take_along_axis(coherence, pick, axis=-1)[..., 0],
-        "snr": jnp.take_along_axis(snr, pick, axis=-1)[..., 0],
+        "xy": stats.weighted_centroid_xy, "area_px": stats.area_px, "n_events": n_events,
+        "freq_hz": freq_hz, "best": best, "coherence": coherence, "snr": snr,
     }
+
+
+def _blob_frequencies(chunk: EventChunk, seg: jax.Array, led_f: jax.Array, st: _Stages):
+    """Stage 3 of one window: (best LED, coherence and snr there, dominant frequency, events), (M,) each.
+
+    Both come from one per-blob signal at 1 us (:mod:`evproc.kernels.tones`) over the spectrum's
+    span, on the smallest of M/8, M/4, M/2 or M rows that holds the window's blobs: the tone bank
+    as one matmul instead of N x F phases (exact up to float64 rounding, ~1e-13 of n), the binned
+    spectrum from the same signal's bins (identical sums). A window with a blob event outside that
+    span (none in a detection window, whose events lie in [0, window_us)) takes the per-event kernels.
+    """
+    M, s = st.label.max_components, st.spectrum
+    span_us = s.n_bins * s.bin_us
+    t = chunk.t_rel.astype(jnp.int32)
+    in_blob = chunk.valid & (seg >= 1) & (seg <= M)
+    n_tone = jax.ops.segment_sum(in_blob.astype(jnp.float64), jnp.where(in_blob, seg, 0), num_segments=M + 1)[1:]
+    n_spec = blob_events(chunk, seg, s)
+    used = jnp.max(jnp.where(in_blob, seg, 0))
+    outside = jnp.any(in_blob & ((t < 0) | (t >= span_us)))
+
+    def picked(best, coherence, snr):
+        pick = best[..., None]
+        return (best, jnp.take_along_axis(coherence, pick, axis=-1)[..., 0],
+                jnp.take_along_axis(snr, pick, axis=-1)[..., 0])
+
+    def dense(rows):
+        def run():
+            sig = blob_signal(chunk, seg, rows, span_us)
+            tone = picked(*signal_tone_bank(sig, n_tone[:rows], led_f))
+            spec = signal_blob_frequency(sig.reshape(rows, s.n_bins, s.bin_us).sum(axis=-1), n_spec[:rows], s)
+            pad = M - rows
+            return (*(jnp.pad(a, (0, pad)) for a in tone), jnp.pad(spec.freq_hz, (0, pad), constant_values=jnp.nan))
+        return run
+
+    def per_event():
+        spec = blob_frequency(chunk, seg, s)
+        return (*picked(*tone_bank(chunk, seg, led_f, M)), spec.freq_hz)
+
+    tiers = sorted({max(M // 8, 1), max(M // 4, 1), max(M // 2, 1), M})
+    index = jnp.where(outside, len(tiers), sum((used > r).astype(jnp.int32) for r in tiers[:-1]))
+    return (*jax.lax.switch(index, [dense(r) for r in tiers] + [per_event]), n_spec)
 
 
 def detect_blobs_batch(windows: list[tuple[Events, int]], settings: ConstellationSettings,
