@@ -174,11 +174,20 @@ def count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
         :class:`SparseCounts` with ``(n_windows, P)`` ON, OFF and either-polarity counts.
     """
     check_chunk("count_windows", chunk)
+    return _count_windows(chunk, settings)[0]
+
+
+def count_windows_slots(chunk: EventChunk, settings: CountSettings) -> tuple[SparseCounts, jax.Array]:
+    """:func:`count_windows` and the ``(N,)`` int32 slot of each counted event's pixel in
+    ``pixel_ids`` (``P`` for events not counted or of overflowed pixels), which the counting
+    computes anyway: for events inside the sensor and ``[0, span_us)`` it equals
+    :func:`event_slots` on the returned ids, without that second pass over the events."""
+    check_chunk("count_windows_slots", chunk)
     return _count_windows(chunk, settings)
 
 
 @jax.jit(static_argnames=("settings",))
-def _count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
+def _count_windows(chunk: EventChunk, settings: CountSettings) -> tuple[SparseCounts, jax.Array]:
     s = settings
     n_pix = s.width * s.height
     t = chunk.t_rel.astype(jnp.int32)
@@ -205,7 +214,8 @@ def _count_windows(chunk: EventChunk, settings: CountSettings) -> SparseCounts:
         per_bin_all, per_bin_on, per_bin_off = ((a > 0).astype(jnp.int32)
                                                 for a in (per_bin_all, per_bin_on, per_bin_off))
     on_w, off_w = _window_sums(per_bin_on, s), _window_sums(per_bin_off, s)
-    return SparseCounts(ids, n_active, on_w, off_w, _window_sums(per_bin_all, s), n_active > P, s.width, s.height)
+    counts = SparseCounts(ids, n_active, on_w, off_w, _window_sums(per_bin_all, s), n_active > P, s.width, s.height)
+    return counts, slot
 
 
 def _window_sums(per_bin: jax.Array, s: CountSettings) -> jax.Array:

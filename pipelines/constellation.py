@@ -33,7 +33,7 @@ from evproc.events import Events
 from evproc.kernels._static import EventChunk, bucket_size, gather_1d, pad_events, scatter_1d
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
-from evproc.kernels.counting import CountSettings, count_windows, event_slots
+from evproc.kernels.counting import CountSettings, count_windows_slots, event_slots
 from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, blob_events, blob_frequency, pixel_frequency,
                                       signal_blob_frequency, tone_bank)
 from evproc.kernels.tones import blob_signal, signal_tone_bank
@@ -193,12 +193,16 @@ def _plan(ev: Events, s: ConstellationSettings, width: int, height: int, prefilt
 def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str, jax.Array]:
     """Detection stages 1-3 on (W, N) padded windows in one program; (W, M) per-blob results."""
     w, h, P, M = st.count.width, st.count.height, st.count.max_pixels, st.label.max_components
-    counts = jax.vmap(lambda c: count_windows(c, st.count))(chunks)
+    counts, counted = jax.vmap(lambda c: count_windows_slots(c, st.count))(chunks)
     ids = counts.pixel_ids
-    slot = jax.vmap(lambda c, i: event_slots(c, i, w, h))(chunks, ids)
     # One call per row, not vmap: the kernels below pick sizes with lax.switch / lax.cond, which
     # vmap would turn into running every branch (the LED-dense window then cost 5 ms more).
-    rows = [jax.tree.map(lambda a: a[i], chunks) for i in range(slot.shape[0])]
+    rows = [jax.tree.map(lambda a: a[i], chunks) for i in range(ids.shape[0])]
+    # The counting's slots are event_slots' for the events in [0, span_us): a detection window's
+    # all (iter_window_events cuts [t0, t0 + window_us)); any other window looks its slots up.
+    slot = jnp.stack([jax.lax.cond(jnp.any(c.valid & ((c.t_rel < 0) | (c.t_rel >= st.count.span_us))),
+                                   lambda c=c, i=i: event_slots(c, ids[i], w, h), lambda i=i: counted[i])
+                      for i, c in enumerate(rows)])
     pix_f = jnp.stack([pixel_frequency(c, slot[i], st.interval, max_pixels=P, span_us=st.count.span_us,
                                        cell_us=st.cell_us)[0] for i, c in enumerate(rows)])
     near = jnp.abs(pix_f[..., None] - led_f) <= st.band_tolerance * led_f

@@ -105,3 +105,21 @@ def _segments(chunk, led_f, st):
     keep = counts.valid & jnp.any(jnp.abs(pix_f[:, None] - led_f) <= st.band_tolerance * led_f, axis=-1)
     lab = label_pixels(counts.pixel_ids, keep, w, h, st.label)
     return jnp.where(slot < P, lab.labels[jnp.minimum(slot, P - 1)], 0)
+
+
+def test_detection_program_with_events_past_the_window(windows):
+    """Events past the window (detect_blobs given a longer slice): the program looks their slots up
+    and sorts their periods, as the per-event composition does; same outputs."""
+    wins, led_f = windows
+    chunk, st = wins[1]
+    t = np.asarray(chunk.t_rel).copy()
+    real = np.flatnonzero(np.asarray(chunk.valid))
+    t[real[-200:]] += st.count.span_us  # a pixel's late events, past the counting's span
+    moved = dataclasses.replace(chunk, t_rel=t)
+    want = jax.device_get(per_event_detection(jax.tree.map(jnp.asarray, moved), led_f, st))
+    got = jax.device_get(pipe._detect_batch(jax.tree.map(lambda a: np.asarray(a)[None], moved), led_f, st=st))
+    n = int(want["n"])
+    assert int(got["n"][0]) == n and n >= 3
+    for name in ("xy", "area_px", "n_events", "freq_hz", "best"):
+        np.testing.assert_array_equal(got[name][0][:n], want[name][:n], err_msg=name)
+    np.testing.assert_array_equal(got["coherence"][0][:n], want["coherence"][:n])
