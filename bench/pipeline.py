@@ -39,8 +39,8 @@ jax.config.update("jax_enable_x64", True)
 
 from evproc.kernels._static import bucket_size, pad_events  # noqa: E402
 from evproc.kernels.components import component_stats, label_pixels  # noqa: E402
-from evproc.kernels.counting import count_windows, event_slots  # noqa: E402
-from evproc.kernels.frequency import blob_frequency, pixel_frequency, tone_bank  # noqa: E402
+from evproc.kernels.counting import count_windows_slots  # noqa: E402
+from evproc.kernels.frequency import pixel_frequency  # noqa: E402
 from evproc.pipelines import constellation as pipe  # noqa: E402
 from evproc.pipelines.settings import ConstellationSettings  # noqa: E402
 
@@ -72,8 +72,12 @@ def cpu(fn):
     return out, CLOCK() - c0
 
 
+_BLOB_STAGE = jax.jit(pipe._blob_frequencies, static_argnames=("st",))
+
+
 def stage_times(ev, t0, s: ConstellationSettings, model) -> dict[str, float]:
-    """CPU seconds of each detection stage of one window, each kernel called on its own."""
+    """CPU seconds of each detection stage of one window, each kernel called on its own as the
+    detection program calls it."""
     cam = model.camera
     times = {}
     (kept, cap), times["prefilter"] = cpu(lambda: pipe._plan(ev, s, cam.width, cam.height, True))
@@ -84,9 +88,9 @@ def stage_times(ev, t0, s: ConstellationSettings, model) -> dict[str, float]:
     chunk = pad_events(kept.t - t0, kept.x, kept.y, kept.p, size=size)
     led_f = jnp.asarray(model.led_freqs_hz)
     P, M = st.count.max_pixels, st.label.max_components
-    counts, times["count_windows"] = cpu(lambda: count_windows(chunk, st.count))
-    slot, times["event_slots"] = cpu(lambda: event_slots(chunk, counts.pixel_ids, cam.width, cam.height))
-    (pix_f, _), times["pixel_frequency"] = cpu(lambda: pixel_frequency(chunk, slot, st.interval, max_pixels=P))
+    (counts, slot), times["count_windows_slots"] = cpu(lambda: count_windows_slots(chunk, st.count))
+    (pix_f, _), times["pixel_frequency (cells)"] = cpu(lambda: pixel_frequency(
+        chunk, slot, st.interval, max_pixels=P, span_us=st.count.span_us, cell_us=st.cell_us))
     near = jnp.abs(pix_f[..., None] - led_f) <= st.band_tolerance * led_f
     keep = counts.valid & jnp.any(near, axis=-1)
     lab, times["label_pixels"] = cpu(lambda: label_pixels(counts.pixel_ids[None], keep[None], cam.width, cam.height,
@@ -94,8 +98,7 @@ def stage_times(ev, t0, s: ConstellationSettings, model) -> dict[str, float]:
     _, times["component_stats"] = cpu(lambda: component_stats(counts.pixel_ids[None], lab.labels, counts.both,
                                                               cam.width, cam.height, M, jnp.float64))
     seg = jnp.where(slot < P, lab.labels[0][jnp.minimum(slot, P - 1)], 0)
-    _, times["tone_bank"] = cpu(lambda: tone_bank(chunk, seg, led_f, M))
-    _, times["blob_frequency"] = cpu(lambda: blob_frequency(chunk, seg, st.spectrum))
+    _, times["tone bank + blob spectrum (1 us signal)"] = cpu(lambda: _BLOB_STAGE(chunk, seg, led_f, st=st))
     batch = jax.tree.map(lambda a: a[None], chunk)
     _, times["detection program"] = cpu(lambda: pipe._detect_batch(batch, led_f, st=st))
     return times
