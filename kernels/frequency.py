@@ -84,8 +84,19 @@ def _pixel_frequency(chunk, slot, settings, max_pixels, cells):
         return _interval_median(*_sorted_events(key, t32), P, settings)
     span_us, cell_us = cells
     fits = ~jnp.any(keep & ((t32 < 0) | (t32 >= span_us))) & (cell_us - 1 <= 0.5 * (1e6 / settings.max_freq_hz))
-    return jax.lax.cond(fits, lambda: _cells(key, t32, P, span_us, cell_us, settings),
-                        lambda: _interval_median(*_sorted_events(key, t32), P, settings))
+    n_occupied, cell_list = _cells(key, t32, P, span_us, cell_us)
+    half = max(n // 2, 1)
+
+    def compact():
+        return _interval_median(*cell_list(half), P, settings)
+
+    def full():
+        listed = jax.lax.cond(fits, lambda: cell_list(n), lambda: _sorted_events(key, t32))
+        return _interval_median(*listed, P, settings)
+
+    # Two list sizes (n/2 holds an LED-dense window's cells), each analysed once: every branch
+    # is compiled, so a third size would add ~1 CPU-s of compilation per layout for little gain.
+    return jax.lax.cond(fits & (n_occupied <= half), compact, full)
 
 
 def _sorted_events(key, t32):
@@ -97,8 +108,9 @@ def _sorted_events(key, t32):
     return (packed >> 32).astype(jnp.int32), ts, ts
 
 
-def _cells(key, t32, P, span_us, cell_us, settings):
-    """The burst analysis on (key, cell) groups instead of sorted events.
+def _cells(key, t32, P, span_us, cell_us):
+    """The events grouped by (key, cell) instead of sorted: (occupied cells, ``size -> (key, first
+    time, last time)`` of each occupied cell in (key, cell) order, ``size`` entries).
 
     Within a cell of ``cell_us`` consecutive microseconds two events of one pixel and polarity
     are at most ``cell_us - 1 <= 0.5 * min period`` apart, so only a cell's first event can start
@@ -106,34 +118,26 @@ def _cells(key, t32, P, span_us, cell_us, settings):
     half a period earlier. The occupied cells, ranked in (key, cell) order through a bit table
     (a counting sort: no comparison sort), carry their first and last event time; the result of
     :func:`_interval_median` on them is that on every event sorted (LED-dense windows hold ~2.7
-    events per occupied cell). The list is compacted into the smallest of N/4, N/2 or N entries
-    that holds the occupied cells.
+    events per occupied cell). Exact for kept events in ``[0, span_us)``.
     """
-    n = t32.shape[0]
     n_time = -(-span_us // cell_us)
     n_cells = 2 * P * n_time
     n_words = -(-n_cells // 32)
     ok = key < 2 * P
-    cell = jnp.where(ok, key * n_time + t32 // cell_us, n_words * 32)
+    cell = jnp.where(ok, key * n_time + jnp.clip(t32, 0, span_us - 1) // cell_us, n_words * 32)
     occupied = scatter_1d(jnp.zeros(n_words * 32, jnp.bool_), cell, ok)
     words, before, n_occupied = rank_table(occupied)
     rank, _ = bit_rank(words, before, jnp.minimum(cell, n_cells - 1), n_cells)
     # (key, time) in one int64: the minimum of a cell is its first event, the maximum its last.
-    packed = (key.astype(jnp.int64) << 32) | t32.astype(jnp.int64)
+    packed = (key.astype(jnp.int64) << 32) | jnp.maximum(t32, 0).astype(jnp.int64)
 
-    def compacted(size):
-        def run():
-            dest = jnp.where(ok, rank, size)
-            lo = scatter_1d(jnp.full(size, jnp.int64(2 * P) << 32, jnp.int64), dest, packed, op="min")
-            hi = scatter_1d(jnp.zeros(size, jnp.int64), dest, packed, op="max")
-            ks = (lo >> 32).astype(jnp.int32)
-            return _interval_median(ks, (lo & 0xFFFFFFFF).astype(jnp.int32), (hi & 0xFFFFFFFF).astype(jnp.int32),
-                                    P, settings)
-        return run
+    def listed(size):
+        dest = jnp.where(ok, rank, size)
+        lo = scatter_1d(jnp.full(size, jnp.int64(2 * P) << 32, jnp.int64), dest, packed, op="min")
+        hi = scatter_1d(jnp.zeros(size, jnp.int64), dest, packed, op="max")
+        return (lo >> 32).astype(jnp.int32), (lo & 0xFFFFFFFF).astype(jnp.int32), (hi & 0xFFFFFFFF).astype(jnp.int32)
 
-    sizes = sorted({max(n // 4, 1), max(n // 2, 1), n})
-    tier = sum((n_occupied > c).astype(jnp.int32) for c in sizes[:-1])
-    return jax.lax.switch(tier, [compacted(c) for c in sizes])
+    return n_occupied, listed
 
 
 def _interval_median(ks, ts, te, P, settings):

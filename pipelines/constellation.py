@@ -224,10 +224,10 @@ def _blob_frequencies(chunk: EventChunk, seg: jax.Array, led_f: jax.Array, st: _
     """Stage 3 of one window: (best LED, coherence and snr there, dominant frequency, events), (M,) each.
 
     Both come from one per-blob signal at 1 us (:mod:`evproc.kernels.tones`) over the spectrum's
-    span, on the smallest of M/8, M/4, M/2 or M rows that holds the window's blobs: the tone bank
-    as one matmul instead of N x F phases (exact up to float64 rounding, ~1e-13 of n), the binned
+    span, on the smallest of M/4, M/2 or M rows that holds the window's blobs: the tone bank as
+    one matmul instead of N x F phases (exact up to float64 rounding, ~1e-13 of n), the binned
     spectrum from the same signal's bins (identical sums). A window with a blob event outside that
-    span (none in a detection window, whose events lie in [0, window_us)) takes the per-event kernels.
+    span (none in a detection window, whose events lie in [0, window_us)) takes the per-event tone bank.
     """
     M, s = st.label.max_components, st.spectrum
     span_us = s.n_bins * s.bin_us
@@ -246,19 +246,23 @@ def _blob_frequencies(chunk: EventChunk, seg: jax.Array, led_f: jax.Array, st: _
     def dense(rows):
         def run():
             sig = blob_signal(chunk, seg, rows, span_us)
-            tone = picked(*signal_tone_bank(sig, n_tone[:rows], led_f))
+            if rows < M:
+                tone = signal_tone_bank(sig, n_tone[:rows], led_f)
+            else:  # the branch a window with blob events outside the span takes
+                tone = jax.lax.cond(outside, lambda: tone_bank(chunk, seg, led_f, M),
+                                    lambda: signal_tone_bank(sig, n_tone, led_f))
+            # blob_frequency drops events outside the span as the signal does: the same bins.
             spec = signal_blob_frequency(sig.reshape(rows, s.n_bins, s.bin_us).sum(axis=-1), n_spec[:rows], s)
             pad = M - rows
-            return (*(jnp.pad(a, (0, pad)) for a in tone), jnp.pad(spec.freq_hz, (0, pad), constant_values=jnp.nan))
+            return (*(jnp.pad(a, (0, pad)) for a in picked(*tone)),
+                    jnp.pad(spec.freq_hz, (0, pad), constant_values=jnp.nan))
         return run
 
-    def per_event():
-        spec = blob_frequency(chunk, seg, s)
-        return (*picked(*tone_bank(chunk, seg, led_f, M)), spec.freq_hz)
-
-    tiers = sorted({max(M // 8, 1), max(M // 4, 1), max(M // 2, 1), M})
-    index = jnp.where(outside, len(tiers), sum((used > r).astype(jnp.int32) for r in tiers[:-1]))
-    return (*jax.lax.switch(index, [dense(r) for r in tiers] + [per_event]), n_spec)
+    # Every branch is compiled: three row counts (M/8 would save ~0.1 ms on a window of <= 8 blobs
+    # and cost ~0.6 CPU-s of compilation per layout).
+    tiers = sorted({max(M // 4, 1), max(M // 2, 1), M})
+    index = jnp.where(outside, len(tiers) - 1, sum((used > r).astype(jnp.int32) for r in tiers[:-1]))
+    return (*jax.lax.switch(index, [dense(r) for r in tiers]), n_spec)
 
 
 def detect_blobs_batch(windows: list[tuple[Events, int]], settings: ConstellationSettings,

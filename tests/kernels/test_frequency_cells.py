@@ -58,8 +58,8 @@ CELL_US = int(0.5 * 1e6 / S.max_freq_hz) + 1  # 167: the widest cell without a b
 
 @pytest.mark.parametrize("burst,shuffle", [(1, False), (3, True), (9, False)])
 def test_cells_match_literal_and_sort_path(rng, burst, shuffle):
-    """Burst sizes that fill the compacted cell list to above 1/2, between 1/4 and 1/2, and below
-    1/4 of the events; time order does not matter."""
+    """Burst sizes whose occupied cells fill more and less than half the padded events (both
+    list sizes); time order does not matter."""
     P, span_us = 6, 100_000
     t, x, p = bursty(rng, P, span_us, burst, shuffle)
     ch = pad_events(t, x, np.zeros_like(x), p)
@@ -73,6 +73,8 @@ def test_cells_match_literal_and_sort_path(rng, burst, shuffle):
     np.testing.assert_array_equal(n_cells, n_lit)
     np.testing.assert_allclose(f_cells, f_lit, rtol=1e-12)
     assert (f_cells[:-1] > 0).sum() >= P - 2
+    share = np.unique((x * 2 + p) * (span_us // CELL_US + 1) + t // CELL_US).size / ch.size
+    assert share > 0.5 if burst == 1 else share <= 0.5, share
 
 
 @pytest.mark.parametrize("case", ["event past the span", "cell wider than half a period", "negative time"])
