@@ -3,12 +3,14 @@
 Per output window (see :mod:`evproc.pipelines.windows`):
 0. an exact pre-filter drops the events of pixels too sparse to get a frequency in step 1 (most
    of the events at EVK4 rates are such background noise; see :func:`_pixel_filter`);
-1. per-pixel blink frequency from same-polarity inter-burst intervals (``pixel_frequency``), and
-   the band-pass around each LED frequency: a pixel is kept when its frequency is within
-   ``band_tolerance`` of one of the marker's LED frequencies;
+1. per-pixel blink frequency from same-polarity inter-burst intervals (``pixel_frequency``, on
+   the window's (pixel, polarity, cell) groups rather than its sorted events), and the band-pass
+   around each LED frequency: a pixel is kept when its frequency is within ``band_tolerance`` of
+   one of the marker's LED frequencies;
 2. 8-connected components of the kept pixels, with event-weighted centroids;
 3. per-blob dominant frequency (signed-polarity spectrum, thesis eq. 4.1) and the exact Fourier
-   power at each LED frequency (``tone_bank``); the blob takes the identity of the LED whose
+   power at each LED frequency (the tone bank), both from one per-blob signal at 1 us
+   (:mod:`evproc.kernels.tones`); the blob takes the identity of the LED whose
    frequency holds the most power, if the dominant frequency agrees with it. This replaces the
    thesis's manual labelling of the four arms. Blobs matching no LED are rejected; when two blobs
    claim one LED the stronger keeps it and the window is flagged ambiguous;
@@ -16,8 +18,9 @@ Per output window (see :mod:`evproc.pipelines.windows`):
    :mod:`evproc.pipelines.pose`) -> pose of the body in the camera frame, distance, residual.
 An occluded LED simply leaves fewer blobs; the pose is solved from those left (>= 3).
 
-Stages 1-3 of all windows of a chunk that share an event bucket run as one jitted, vmapped
-program over a (windows, events) layout; Python only touches the small per-blob results.
+Stages 1-3 of all windows of a chunk that share an event bucket run as one jitted program over
+a (windows, events) layout (each window's row through the kernels that choose their sizes at run
+time); Python only touches the small per-blob results.
 """
 
 from __future__ import annotations
