@@ -3,12 +3,14 @@
 Per output window (see :mod:`evproc.pipelines.windows`):
 0. an exact pre-filter drops the events of pixels too sparse to get a frequency in step 1 (most
    of the events at EVK4 rates are such background noise; see :func:`_pixel_filter`);
-1. per-pixel blink frequency from same-polarity inter-burst intervals (``pixel_frequency``), and
-   the band-pass around each LED frequency: a pixel is kept when its frequency is within
-   ``band_tolerance`` of one of the marker's LED frequencies;
+1. per-pixel blink frequency from same-polarity inter-burst intervals (``pixel_frequency``, on
+   the window's (pixel, polarity, cell) groups rather than its sorted events), and the band-pass
+   around each LED frequency: a pixel is kept when its frequency is within ``band_tolerance`` of
+   one of the marker's LED frequencies;
 2. 8-connected components of the kept pixels, with event-weighted centroids;
 3. per-blob dominant frequency (signed-polarity spectrum, thesis eq. 4.1) and the exact Fourier
-   power at each LED frequency (``tone_bank``); the blob takes the identity of the LED whose
+   power at each LED frequency (the tone bank), both from one per-blob signal at 1 us
+   (:mod:`evproc.kernels.tones`); the blob takes the identity of the LED whose
    frequency holds the most power, if the dominant frequency agrees with it. This replaces the
    thesis's manual labelling of the four arms. Blobs matching no LED are rejected; when two blobs
    claim one LED the stronger keeps it and the window is flagged ambiguous;
@@ -16,8 +18,9 @@ Per output window (see :mod:`evproc.pipelines.windows`):
    :mod:`evproc.pipelines.pose`) -> pose of the body in the camera frame, distance, residual.
 An occluded LED simply leaves fewer blobs; the pose is solved from those left (>= 3).
 
-Stages 1-3 of all windows of a chunk that share an event bucket run as one jitted, vmapped
-program over a (windows, events) layout; Python only touches the small per-blob results.
+Stages 1-3 of all windows of a chunk that share an event bucket run as one jitted program over
+a (windows, events) layout (each window's row through the kernels that choose their sizes at run
+time); Python only touches the small per-blob results.
 """
 
 from __future__ import annotations
@@ -33,8 +36,10 @@ from evproc.events import Events
 from evproc.kernels._static import EventChunk, bucket_size, gather_1d, pad_events, scatter_1d
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
-from evproc.kernels.counting import CountSettings, count_windows, event_slots
-from evproc.kernels.frequency import IntervalSettings, SpectrumSettings, blob_frequency, pixel_frequency, tone_bank
+from evproc.kernels.counting import CountSettings, count_windows_slots, event_slots
+from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, blob_events, blob_frequency, pixel_frequency,
+                                      signal_blob_frequency, tone_bank)
+from evproc.kernels.tones import blob_signal, signal_tone_bank
 from evproc.pipelines.pose import solve_constellation
 from evproc.pipelines.programs import program
 from evproc.pipelines.settings import ConstellationSettings
@@ -96,6 +101,8 @@ class _Stages:
     label: LabelSettings
     spectrum: SpectrumSettings
     band_tolerance: float
+    cell_us: int
+    """pixel_frequency's cell: the widest with no burst start inside (cell_us - 1 <= half the shortest period)."""
 
 
 def _stages(settings: ConstellationSettings, model: ConstellationModel, max_pixels: int) -> _Stages:
@@ -111,6 +118,7 @@ def _stages(settings: ConstellationSettings, model: ConstellationModel, max_pixe
         spectrum=SpectrumSettings(bin_us=s.spectrum_bin_us, n_bins=n_bins, max_blobs=s.max_blobs,
                                   min_freq_hz=f_lo * 0.5, max_freq_hz=f_hi * 1.5),
         band_tolerance=s.band_tolerance,
+        cell_us=int(0.5 * (1e6 / (f_hi * (1 + s.band_tolerance)))) + 1,
     )
 
 
@@ -216,28 +224,76 @@ def _plan(ev: Events, s: ConstellationSettings, width: int, height: int, prefilt
 def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str, jax.Array]:
     """Detection stages 1-3 on (W, N) padded windows in one program; (W, M) per-blob results."""
     w, h, P, M = st.count.width, st.count.height, st.count.max_pixels, st.label.max_components
-    counts = jax.vmap(lambda c: count_windows(c, st.count))(chunks)
+    counts, counted = jax.vmap(lambda c: count_windows_slots(c, st.count))(chunks)
     ids = counts.pixel_ids
-    slot = jax.vmap(lambda c, i: event_slots(c, i, w, h))(chunks, ids)
-    # One call per row, not vmap: pixel_frequency picks its sort size with lax.switch, which vmap
-    # would turn into running every branch (the LED-dense window then cost 5 ms more, not 1.7 less).
-    pix_f = jnp.stack([pixel_frequency(jax.tree.map(lambda a: a[i], chunks), slot[i], st.interval, max_pixels=P)[0]
-                       for i in range(slot.shape[0])])
+    # One call per row, not vmap: the kernels below pick sizes with lax.switch / lax.cond, which
+    # vmap would turn into running every branch (the LED-dense window then cost 5 ms more).
+    rows = [jax.tree.map(lambda a: a[i], chunks) for i in range(ids.shape[0])]
+    # The counting's slots are event_slots' for the events in [0, span_us): a detection window's
+    # all (iter_window_events cuts [t0, t0 + window_us)); any other window looks its slots up.
+    slot = jnp.stack([jax.lax.cond(jnp.any(c.valid & ((c.t_rel < 0) | (c.t_rel >= st.count.span_us))),
+                                   lambda c=c, i=i: event_slots(c, ids[i], w, h), lambda i=i: counted[i])
+                      for i, c in enumerate(rows)])
+    pix_f = jnp.stack([pixel_frequency(c, slot[i], st.interval, max_pixels=P, span_us=st.count.span_us,
+                                       cell_us=st.cell_us)[0] for i, c in enumerate(rows)])
     near = jnp.abs(pix_f[..., None] - led_f) <= st.band_tolerance * led_f
     keep = counts.valid & jnp.any(near, axis=-1)
     # Labelling and statistics take the window axis natively (one graph, flat scatters).
     lab = label_pixels(ids, keep, w, h, st.label)
     stats = component_stats(ids, lab.labels, counts.both[:, 0], w, h, M, jnp.float64)
     seg = jnp.where(slot < P, jnp.take_along_axis(lab.labels, jnp.minimum(slot, P - 1), axis=1), 0)
-    best, coherence, snr = jax.vmap(lambda c, g: tone_bank(c, g, led_f, M))(chunks, seg)
-    spec = jax.vmap(lambda c, g: blob_frequency(c, g, st.spectrum))(chunks, seg)
-    pick = best[..., None]
+    blobs = [_blob_frequencies(c, seg[i], led_f, st) for i, c in enumerate(rows)]
+    best, coherence, snr, freq_hz, n_events = (jnp.stack(a) for a in zip(*blobs))
     return {
         "n": jnp.minimum(lab.n_components, M), "overflow": lab.overflow | counts.overflow.reshape(-1),
-        "xy": stats.weighted_centroid_xy, "area_px": stats.area_px, "n_events": spec.n_events,
-        "freq_hz": spec.freq_hz, "best": best, "coherence": jnp.take_along_axis(coherence, pick, axis=-1)[..., 0],
-        "snr": jnp.take_along_axis(snr, pick, axis=-1)[..., 0],
+        "xy": stats.weighted_centroid_xy, "area_px": stats.area_px, "n_events": n_events,
+        "freq_hz": freq_hz, "best": best, "coherence": coherence, "snr": snr,
     }
+
+
+def _blob_frequencies(chunk: EventChunk, seg: jax.Array, led_f: jax.Array, st: _Stages):
+    """Stage 3 of one window: (best LED, coherence and snr there, dominant frequency, events), (M,) each.
+
+    Both come from one per-blob signal at 1 us (:mod:`evproc.kernels.tones`) over the spectrum's
+    span, on the smallest of M/4, M/2 or M rows that holds the window's blobs: the tone bank as
+    one matmul instead of N x F phases (exact up to float64 rounding, ~1e-13 of n), the binned
+    spectrum from the same signal's bins (identical sums). A window with a blob event outside that
+    span (none in a detection window, whose events lie in [0, window_us)) takes the per-event tone bank.
+    """
+    M, s = st.label.max_components, st.spectrum
+    span_us = s.n_bins * s.bin_us
+    t = chunk.t_rel.astype(jnp.int32)
+    in_blob = chunk.valid & (seg >= 1) & (seg <= M)
+    n_tone = jax.ops.segment_sum(in_blob.astype(jnp.float64), jnp.where(in_blob, seg, 0), num_segments=M + 1)[1:]
+    n_spec = blob_events(chunk, seg, s)
+    used = jnp.max(jnp.where(in_blob, seg, 0))
+    outside = jnp.any(in_blob & ((t < 0) | (t >= span_us)))
+
+    def picked(best, coherence, snr):
+        pick = best[..., None]
+        return (best, jnp.take_along_axis(coherence, pick, axis=-1)[..., 0],
+                jnp.take_along_axis(snr, pick, axis=-1)[..., 0])
+
+    def dense(rows):
+        def run():
+            sig = blob_signal(chunk, seg, rows, span_us)
+            if rows < M:
+                tone = signal_tone_bank(sig, n_tone[:rows], led_f)
+            else:  # the branch a window with blob events outside the span takes
+                tone = jax.lax.cond(outside, lambda: tone_bank(chunk, seg, led_f, M),
+                                    lambda: signal_tone_bank(sig, n_tone, led_f))
+            # blob_frequency drops events outside the span as the signal does: the same bins.
+            spec = signal_blob_frequency(sig.reshape(rows, s.n_bins, s.bin_us).sum(axis=-1), n_spec[:rows], s)
+            pad = M - rows
+            return (*(jnp.pad(a, (0, pad)) for a in picked(*tone)),
+                    jnp.pad(spec.freq_hz, (0, pad), constant_values=jnp.nan))
+        return run
+
+    # Every branch is compiled: three row counts (M/8 would save ~0.1 ms on a window of <= 8 blobs
+    # and cost ~0.6 CPU-s of compilation per layout).
+    tiers = sorted({max(M // 4, 1), max(M // 2, 1), M})
+    index = jnp.where(outside, len(tiers) - 1, sum((used > r).astype(jnp.int32) for r in tiers[:-1]))
+    return (*jax.lax.switch(index, [dense(r) for r in tiers]), n_spec)
 
 
 def detect_blobs_batch(windows: list[tuple[Events, int]], settings: ConstellationSettings,
