@@ -28,8 +28,9 @@ class SegmentTask:
     settings: batch.BatchEstimatorSettings
 
     def __call__(self, item: tuple) -> dict[str, np.ndarray]:
-        t_us, uv, sigma, mask, init = item
-        return batch.solve_segment(self.camera, self.points_m, t_us, uv, sigma, mask, State(*init), self.settings)
+        t_us, uv, sigma, along, mask, init = item
+        return batch.solve_segment(self.camera, self.points_m, t_us, uv, sigma, along, mask, State(*init),
+                                   self.settings)
 
 
 def solve_flight(prob: batch.FlightProblem, *, camera: Camera, points_m: np.ndarray, step_us: int,
@@ -44,7 +45,7 @@ def solve_flight(prob: batch.FlightProblem, *, camera: Camera, points_m: np.ndar
     if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] < 2:
         lo, _, c0, _ = bounds[-2]
         bounds = bounds[:-2] + [(lo, len(prob.t_us), c0, len(prob.t_us))]
-    items = [(prob.t_us[lo:hi], prob.uv[lo:hi], prob.sigma_px[lo:hi], prob.mask[lo:hi],
+    items = [(prob.t_us[lo:hi], prob.uv[lo:hi], prob.sigma_px[lo:hi], prob.along_px[lo:hi], prob.mask[lo:hi],
               tuple(np.asarray(a)[lo:hi] for a in prob.init)) for lo, hi, _, _ in bounds]
     task = SegmentTask(camera, np.asarray(points_m, np.float64), settings)
     parts = map_items(task, items, schedule, key="evproc-segment")
@@ -56,7 +57,7 @@ def estimate_batch(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], *
                    ) -> dict[str, np.ndarray]:
     """poses.parquet rows (without ``valid``) of the batch estimate; per-window columns and
     ``model`` (a ConstellationModel) as the constellation pipeline produces them."""
-    prob = batch.build_problem(poses, blobs, model.led_ids, settings)
+    prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, settings)
     keep_cols = ("t_us", "window_t0_us", "window_t1_us", "roll_rad", "pitch_rad")
     if prob is None:  # no per-window pose to start from, or no LED at all: nothing to estimate
         rows = {k: v[:0] for k, v in poses.items() if k != "valid"}

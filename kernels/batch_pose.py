@@ -4,28 +4,40 @@ Solves the robust nonlinear least-squares problem (a factor graph on a chain)
 
     min_x  sum_(k, j) rho(|r_kj|^2) + sum_k |e_k|^2 + sum_k |a_k|^2
 
-over the states x_k = (t_k, R_k, v_k, w_k) of the N windows: body position t (m) and rotation R
-in the camera frame (p_cam = R p_body + t), their rates v (m/s) and w (rad/s, camera frame).
+over the states x_k of the N windows: body position t (m) and rotation R in the camera frame
+(p_cam = R p_body + t), their rates v (m/s) and w (rad/s, camera frame) and, under the
+constant-acceleration prior, their second derivatives a (m/s^2) and alpha (rad/s^2, camera frame).
 
-- r_kj = (project(R_k p_j + t_k) - uv_kj) / sigma_kj: LED j's identified centroid (px) through the
-  camera model (any lens of ``evproc.kernels.camera``), whitened by its pixel noise. rho is the
-  Huber or Cauchy loss (iteratively reweighted, Triggs et al. 2000, Sec. 3.3).
-- e_k: the white-noise-on-acceleration ("constant velocity") prior between windows k and k+1,
-  the exactly sparse Gaussian-process prior of Barfoot, Tong & Sarkka (RSS 2014, eq. 11, 14):
-  per axis e = Q^-1/2 [p_(k+1) - p_k - dt v_k; v_(k+1) - v_k], Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]],
-  with p the position and, for attitude, p_(k+1) - p_k replaced by log(R_(k+1) R_k^T) (so(3)).
-- a_k: a weak prior of every state on its initial value (sigmas ``anchor_*``) that keeps stretches
-  without any LED well posed; it is orders of magnitude weaker than the measurements.
+- r_kj = W_kj (project(R_k p_j + t_k) - uv_kj): LED j's identified centroid (px) through the
+  camera model (any lens of ``evproc.kernels.camera``), whitened by its pixel noise: covariance
+  sigma_kj^2 I + m_kj m_kj^T (an isotropic part and one along the image direction m_kj), so
+  W = I / sigma + c m m^T with c = -1 / (sigma s (sigma + s)), s^2 = sigma^2 + |m|^2 (W^T W is the
+  covariance's inverse). rho is the Huber or Cauchy loss (iteratively reweighted, Triggs et al.
+  2000, Sec. 3.3).
+- e_k: the motion prior between windows k and k+1, an exactly sparse Gaussian-process prior: per
+  axis e = Q^-1/2 (s_(k+1) - Phi s_k) with s = (p, p', ..., p^(K-1)) the K derivatives of the state
+  and white noise of PSD q on the K-th, Phi_ij = dt^(j-i) / (j-i)! (j >= i) and
+  Q_ij = q dt^(2K-1-i-j) / ((2K-1-i-j) (K-1-i)! (K-1-j)!) (i, j from 0). K = 2 is the
+  white-noise-on-acceleration ("constant velocity") prior of Barfoot, Tong & Sarkka (RSS 2014,
+  eq. 11, 14); K = 3 the white-noise-on-jerk ("constant acceleration") prior of Tang, Yoon &
+  Barfoot (RA-L 2019; its Q and Phi are this K = 3 case). p is the position and, for attitude,
+  p_(k+1) - p_k is replaced by log(R_(k+1) R_k^T) (so(3)), the rates taken in the camera frame: a
+  global-variable approximation of the local-variable SE(3) priors (Anderson & Barfoot, IROS
+  2015; Tang et al. 2019), close where a window's rotation is a few degrees.
+- a_k: a weak prior of every state on its initial value (sigmas ``anchor_*``) that keeps what the
+  LEDs leave unobserved well posed; it is orders of magnitude weaker than the measurements. Padding
+  windows (``anchored`` False) have none: the prior alone determines them.
 
 Each factor touches one window or two neighbours, so the Gauss-Newton information matrix is
-block tridiagonal (12 x 12 blocks) and each Levenberg-Marquardt step is one block-Thomas solve
-(``evproc.kernels.banded``): cost linear in N. Rotations are perturbed on the left, R <- exp(d) R;
+block tridiagonal (12 x 12 or 18 x 18 blocks) and each Levenberg-Marquardt step is one
+block-Thomas solve (``evproc.kernels.banded``): cost linear in N. Rotations are perturbed on the left, R <- exp(d) R;
 Jacobians are forward-mode derivatives of the residuals at d = 0. Static shapes: N windows and L
 LEDs are padded and masked by the caller (a masked measurement contributes nothing).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 from typing import Literal, NamedTuple
@@ -37,14 +49,22 @@ from jax import Array
 from evproc.kernels import banded, so3
 from evproc.kernels.camera import Camera, project
 
-STATE_DIM = 12
-"""Tangent dimension of one window's state: (dt 3, dphi 3, dv 3, dw 3)."""
+MOTION_ORDER = {"constant_velocity": 2, "constant_acceleration": 3}
+"""K of each motion prior: the white noise drives the K-th derivative of position and attitude."""
+
+
+def state_dim(motion: str) -> int:
+    """Tangent dimension of one window's state: (dt, dphi, dv, dw[, da, dalpha]), 3 each."""
+    return 6 * MOTION_ORDER[motion]
 
 
 @dataclass(frozen=True)
 class BatchSettings:
     """Static settings of the solver (one compiled program per value)."""
 
+    motion: Literal["constant_acceleration", "constant_velocity"] = "constant_acceleration"
+    """Motion prior between windows: white noise on jerk (18-D state per window) or on
+    acceleration (12-D); its PSDs come with the problem (:class:`Problem`)."""
     loss: Literal["huber", "cauchy", "l2"] = "cauchy"
     """Robust loss on the whitened pixel residual norm."""
     loss_scale: float = 3.0
@@ -57,6 +77,10 @@ class BatchSettings:
     """Weak prior of each velocity on its initial value, m/s."""
     anchor_radps: float = 100.0
     """Weak prior of each angular rate on its initial value, rad/s."""
+    anchor_mps2: float = 100.0
+    """Weak prior of each acceleration on its initial value (constant acceleration), m/s^2."""
+    anchor_radps2: float = 100.0
+    """Weak prior of each angular acceleration on its initial value (constant acceleration), rad/s^2."""
     max_iterations: int = 30
     """Levenberg-Marquardt iterations at most, iterations."""
     rel_tol: float = 1e-10
@@ -66,12 +90,16 @@ class BatchSettings:
 
 
 class State(NamedTuple):
-    """States of N windows: t (N, 3) m, R (N, 3, 3), v (N, 3) m/s, w (N, 3) rad/s (camera frame)."""
+    """States of N windows: t (N, 3) m, R (N, 3, 3), v (N, 3) m/s, w (N, 3) rad/s, a (N, 3) m/s^2,
+    alpha (N, 3) rad/s^2 (camera frame). Under the constant-velocity prior a and alpha are not
+    estimated (they come back as given)."""
 
     t: Array
     R: Array
     v: Array
     w: Array
+    a: Array
+    alpha: Array
 
 
 class Problem(NamedTuple):
@@ -80,17 +108,25 @@ class Problem(NamedTuple):
     uv: Array
     """(N, L, 2) identified LED centroids, px."""
     sigma_px: Array
-    """(N, L) centroid standard deviation, px."""
+    """(N, L) isotropic centroid standard deviation, px."""
+    along_px: Array
+    """(N, L, 2) centroid noise along one image direction: its direction times its standard
+    deviation, px (added to ``sigma_px`` in that direction; zeros: none)."""
     mask: Array
     """(N, L) bool: the measurement exists."""
     points_m: Array
     """(L, 3) LED positions in the body frame, m (column j of uv is LED j)."""
     dt_s: Array
     """(N - 1,) time from window k to k + 1, s."""
-    accel_psd: Array
-    """() white linear-acceleration power spectral density of the prior, m^2/s^3."""
-    angular_accel_psd: Array
-    """() white angular-acceleration power spectral density of the prior, rad^2/s^3."""
+    anchored: Array
+    """(N,) bool: the weak anchors hold this window's state (False for the padding windows a caller
+    appends to reach a static shape: anchored there, a long padding would pull the end of the real
+    windows toward the padding's initial values through the prior)."""
+    psd_translation: Array
+    """() PSD of the white noise on the position's K-th derivative: acceleration (constant
+    velocity), m^2/s^3, or jerk (constant acceleration), m^2/s^5."""
+    psd_rotation: Array
+    """() the same for attitude: rad^2/s^3 (constant velocity) or rad^2/s^5 (constant acceleration)."""
 
 
 class Solution(NamedTuple):
@@ -100,7 +136,8 @@ class Solution(NamedTuple):
     iterations: Array
     """LM iterations run."""
     cov: Array
-    """(N, 12, 12) marginal covariance of each window's tangent (dt, dphi, dv, dw), at the solution."""
+    """(N, S, S) marginal covariance of each window's tangent (dt, dphi, dv, dw[, da, dalpha]), at the
+    solution (S = :func:`state_dim`)."""
     residual_px: Array
     """(N, L, 2) reprojection residual at the solution, px (0 where masked)."""
     chi2_meas: Array
@@ -116,8 +153,9 @@ class Solution(NamedTuple):
 
 
 def retract(x: State, d: Array) -> State:
-    """x (+) d for tangent steps d (N, 12)."""
-    return State(x.t + d[:, 0:3], so3.exp(d[:, 3:6]) @ x.R, x.v + d[:, 6:9], x.w + d[:, 9:12])
+    """x (+) d for tangent steps d (N, 12) or (N, 18) (a, alpha kept where d has 12 columns)."""
+    a, alpha = (x.a + d[:, 12:15], x.alpha + d[:, 15:18]) if d.shape[1] == 18 else (x.a, x.alpha)
+    return State(x.t + d[:, 0:3], so3.exp(d[:, 3:6]) @ x.R, x.v + d[:, 6:9], x.w + d[:, 9:12], a, alpha)
 
 
 def _rho(s: Array, settings: BatchSettings) -> tuple[Array, Array]:
@@ -144,7 +182,7 @@ def _left_jacobian_inv(phi: Array) -> Array:
     return jnp.eye(3, dtype=phi.dtype) - 0.5 * K + c * (K @ K)
 
 
-def _meas(camera: Camera, t, R, uv_obs, sigma, mask, points_m):
+def _meas(camera: Camera, t, R, uv_obs, sigma, along, mask, points_m):
     """Whitened residuals (L, 2) of one window and their Jacobian (L, 2, 6) on (dt, dphi).
 
     The model's validity flag is not used: dropping a residual where a pose pushes an LED out of
@@ -156,62 +194,96 @@ def _meas(camera: Camera, t, R, uv_obs, sigma, mask, points_m):
     J_p = jax.vmap(jax.jacfwd(lambda q: project(camera, q)[0]))(p)  # (L, 2, 3)
     # Left perturbation: exp(dphi) R p_j + t + dt ~ R p_j + t + dt - hat(R p_j) dphi.
     J = jnp.concatenate([J_p, -J_p @ so3.hat(p_rot)], axis=-1)
-    w = jnp.where(mask, 1.0 / sigma, 0.0)[:, None]
-    return w * (uv - uv_obs), w[..., None] * J
+    s = jnp.sqrt(sigma**2 + jnp.sum(along * along, axis=-1))
+    c = -1.0 / (sigma * s * (sigma + s))
+    W = jnp.eye(2, dtype=sigma.dtype) / sigma[:, None, None] + c[:, None, None] * along[:, :, None] * along[:, None, :]
+    W = jnp.where(mask[:, None, None], W, 0.0)
+    return jnp.einsum("lab,lb->la", W, uv - uv_obs), W @ J
 
 
-def _prior(xa: tuple, xb: tuple, dt, Linv):
-    """Whitened constant-velocity residual (12,) between windows a, b and its Jacobians (12, 12) x 2."""
-    ta, Ra, va, wa = xa
-    tb, Rb, vb, wb = xb
+def _transition(dt, order: int) -> Array:
+    """Phi (K, K): Phi_ij = dt^(j-i) / (j-i)! for j >= i (the module docstring)."""
+    return jnp.stack([jnp.stack([dt ** (j - i) / math.factorial(j - i) if j >= i else jnp.zeros_like(dt)
+                                 for j in range(order)]) for i in range(order)])
+
+
+def _prior(xa: tuple, xb: tuple, dt, Linv, order: int):
+    """Whitened motion-prior residual (6K,) between windows a, b and its Jacobians (6K, 6K) x 2.
+
+    Rows: translation (K derivatives x 3 axes), then rotation; columns: the tangent (dt, dphi, dv,
+    dw[, da, dalpha]), i.e. derivative i of group g (0 translation, 1 rotation) at 3 (2 i + g).
+    """
+    ta, Ra, va, wa, aa, ala = xa
+    tb, Rb, vb, wb, ab, alb = xb
     X = Rb @ Ra.T
     phi = so3.log(X)
-    e_t = jnp.stack([tb - ta - dt * va, vb - va])  # (2, 3): per axis (position, velocity) pair
-    e_r = jnp.stack([phi - dt * wa, wb - wa])
+    Phi = _transition(dt, order)
+    sa_t, sb_t = jnp.stack([ta, va, aa][:order]), jnp.stack([tb, vb, ab][:order])  # (K, 3)
+    sa_r = jnp.stack([jnp.zeros_like(phi), wa, ala][:order])  # attitude enters through phi
+    sb_r = jnp.stack([phi, wb, alb][:order])
+    e_t = sb_t - Phi @ sa_t
+    e_r = sb_r - Phi @ sa_r
     e = jnp.concatenate([(Linv[0] @ e_t).reshape(-1), (Linv[1] @ e_r).reshape(-1)])
-    # Unwhitened Jacobians: rows (pos 3, vel 3, rot 3, rate 3), columns (dt, dphi, dv, dw).
-    I3, Z = jnp.eye(3, dtype=dt.dtype), jnp.zeros((3, 3), dt.dtype)
+    n = 6 * order
+    I3 = jnp.eye(3, dtype=dt.dtype)
+    Ja, Jb = jnp.zeros((n, n), dt.dtype), jnp.zeros((n, n), dt.dtype)
+    for g in range(2):
+        for i in range(order):
+            row = slice(3 * (g * order + i), 3 * (g * order + i) + 3)
+            Jb = Jb.at[row, 6 * i + 3 * g: 6 * i + 3 * g + 3].set(I3)
+            for j in range(i, order):
+                Ja = Ja.at[row, 6 * j + 3 * g: 6 * j + 3 * g + 3].add(-Phi[i, j] * I3)
+    # Attitude: d log(Rb (exp(d) Ra)^T) / dd = -J_l^-1(phi) X, d log(exp(d) Rb Ra^T) / dd = J_l^-1(phi).
     Jl = _left_jacobian_inv(phi)
-    Ja = jnp.block([[-I3, Z, -dt * I3, Z], [Z, Z, -I3, Z], [Z, -Jl @ X, Z, -dt * I3], [Z, Z, Z, -I3]])
-    Jb = jnp.block([[I3, Z, Z, Z], [Z, Z, I3, Z], [Z, Jl, Z, Z], [Z, Z, Z, I3]])
-    # Whitening mixes each axis's (position, velocity) rows: W = blockdiag(Linv_t (x) I3, Linv_r (x) I3).
-    W = jnp.block([[jnp.kron(Linv[0], I3), jnp.zeros((6, 6), dt.dtype)],
-                   [jnp.zeros((6, 6), dt.dtype), jnp.kron(Linv[1], I3)]])
+    r0 = slice(3 * order, 3 * order + 3)
+    Ja = Ja.at[r0, 3:6].set(-Jl @ X)
+    Jb = Jb.at[r0, 3:6].set(Jl)
+    # Whitening mixes each axis's derivative rows: W = blockdiag(Linv_t (x) I3, Linv_r (x) I3).
+    Z = jnp.zeros((3 * order, 3 * order), dt.dtype)
+    W = jnp.block([[jnp.kron(Linv[0], I3), Z], [Z, jnp.kron(Linv[1], I3)]])
     return e, W @ Ja, W @ Jb
 
 
-def _q_inv_sqrt(dt, psd):
-    """(2, 2) L^-1 with Q = L L^T, Q = psd [[dt^3/3, dt^2/2], [dt^2/2, dt]] (Barfoot et al. 2014, eq. 14)."""
-    Q = psd * jnp.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
-    return jnp.linalg.inv(jnp.linalg.cholesky(Q))
+def _q_inv_sqrt(dt, psd, order: int):
+    """(K, K) L^-1 with Q = L L^T (the module docstring's Q). Q = psd dt T C T with T = diag(dt^(K-1-i))
+    and C a constant, well-conditioned matrix, so L = sqrt(psd dt) T chol(C) (Q itself spans dt^5 to dt)."""
+    f = math.factorial
+    C = jnp.array([[1.0 / ((2 * order - 1 - i - j) * f(order - 1 - i) * f(order - 1 - j)) for j in range(order)]
+                   for i in range(order)], dtype=dt.dtype)
+    Lc_inv = jnp.linalg.inv(jnp.linalg.cholesky(C))
+    t_inv = jnp.stack([dt ** -(order - 1 - i) for i in range(order)])
+    return Lc_inv * t_inv[None, :] / jnp.sqrt(psd * dt)
 
 
-def _anchor(x: State, x0: State, settings: BatchSettings) -> tuple[Array, Array]:
-    """Weak priors on the initial values: residuals (N, 12) and diagonal-block Jacobians (N, 12, 12)."""
+def _anchor(x: State, x0: State, anchored: Array, settings: BatchSettings) -> tuple[Array, Array]:
+    """Weak priors on the initial values: residuals (N, S) and diagonal-block Jacobians (N, S, S)."""
     s = settings
+    dim = state_dim(s.motion)
     phi = so3.log(x.R @ jnp.swapaxes(x0.R, -1, -2))
-    a = jnp.concatenate([(x.t - x0.t) / s.anchor_m, phi / s.anchor_rad, (x.v - x0.v) / s.anchor_mps,
-                         (x.w - x0.w) / s.anchor_radps], axis=-1)
+    parts = [((x.t - x0.t), s.anchor_m), (phi, s.anchor_rad), ((x.v - x0.v), s.anchor_mps),
+             ((x.w - x0.w), s.anchor_radps), ((x.a - x0.a), s.anchor_mps2), ((x.alpha - x0.alpha), s.anchor_radps2)]
+    parts = parts[:dim // 3]
+    a = jnp.concatenate([d / sig for d, sig in parts], axis=-1)
     n, dtype = x.t.shape[0], x.t.dtype
-    J = jnp.zeros((n, STATE_DIM, STATE_DIM), dtype)
-    J = J.at[:, 0:3, 0:3].set(jnp.eye(3, dtype=dtype) / s.anchor_m)
+    J = jnp.zeros((n, dim, dim), dtype)
+    for b, (_, sig) in enumerate(parts):
+        J = J.at[:, 3 * b:3 * b + 3, 3 * b:3 * b + 3].set(jnp.eye(3, dtype=dtype) / sig)
     J = J.at[:, 3:6, 3:6].set(_left_jacobian_inv(phi) / s.anchor_rad)
-    J = J.at[:, 6:9, 6:9].set(jnp.eye(3, dtype=dtype) / s.anchor_mps)
-    J = J.at[:, 9:12, 9:12].set(jnp.eye(3, dtype=dtype) / s.anchor_radps)
-    return a, J
+    return a * anchored[:, None], J * anchored[:, None, None]
 
 
 def _factors(camera, x: State, x0: State, prob: Problem, Linv, settings: BatchSettings):
-    r, Jm = jax.vmap(lambda t, R, uv, sg, m: _meas(camera, t, R, uv, sg, m, prob.points_m))(
-        x.t, x.R, prob.uv, prob.sigma_px, prob.mask)
-    e, Ja, Jb = jax.vmap(_prior)((x.t[:-1], x.R[:-1], x.v[:-1], x.w[:-1]), (x.t[1:], x.R[1:], x.v[1:], x.w[1:]),
-                                 prob.dt_s, Linv)
-    a, Jan = _anchor(x, x0, settings)
+    r, Jm = jax.vmap(lambda t, R, uv, sg, al, m: _meas(camera, t, R, uv, sg, al, m, prob.points_m))(
+        x.t, x.R, prob.uv, prob.sigma_px, prob.along_px, prob.mask)
+    order = MOTION_ORDER[settings.motion]
+    e, Ja, Jb = jax.vmap(partial(_prior, order=order))(tuple(f[:-1] for f in x), tuple(f[1:] for f in x),
+                                                       prob.dt_s, Linv)
+    a, Jan = _anchor(x, x0, prob.anchored, settings)
     return (r, Jm), (e, Ja, Jb), (a, Jan)
 
 
 def _linearize(camera, x: State, x0: State, prob: Problem, Linv, settings: BatchSettings):
-    """Cost and block-tridiagonal normal equations at x: (cost, D (N, 12, 12), U (N-1, 12, 12), g (N, 12)).
+    """Cost and block-tridiagonal normal equations at x: (cost, D (N, S, S), U (N-1, S, S), g (N, S)).
 
     g = -J^T W r (the Gauss-Newton right-hand side); W the robust IRLS weights.
     """
@@ -219,8 +291,9 @@ def _linearize(camera, x: State, x0: State, prob: Problem, Linv, settings: Batch
     rho, w = _rho(jnp.sum(r * r, axis=-1), settings)
     cost = jnp.sum(rho) + jnp.sum(e * e) + jnp.sum(a * a)
     D = jnp.einsum("nl,nlai,nlaj->nij", w, Jm, Jm)
-    D = jnp.pad(D, ((0, 0), (0, 6), (0, 6)))
-    g = jnp.pad(-jnp.einsum("nl,nlai,nla->ni", w, Jm, r), ((0, 0), (0, 6)))
+    extra = state_dim(settings.motion) - 6  # measurements see (dt, dphi) only
+    D = jnp.pad(D, ((0, 0), (0, extra), (0, extra)))
+    g = jnp.pad(-jnp.einsum("nl,nlai,nla->ni", w, Jm, r), ((0, 0), (0, extra)))
     D = D.at[:-1].add(jnp.einsum("nki,nkj->nij", Ja, Ja)).at[1:].add(jnp.einsum("nki,nkj->nij", Jb, Jb))
     U = jnp.einsum("nki,nkj->nij", Ja, Jb)
     g = g.at[:-1].add(-jnp.einsum("nki,nk->ni", Ja, e)).at[1:].add(-jnp.einsum("nki,nk->ni", Jb, e))
@@ -230,9 +303,10 @@ def _linearize(camera, x: State, x0: State, prob: Problem, Linv, settings: Batch
 
 
 def _prior_whiteners(prob: Problem, settings: BatchSettings) -> Array:
-    """(N-1, 2, 2, 2): [translation, rotation] Q^-1/2 per interval."""
-    lt = jax.vmap(lambda dt: _q_inv_sqrt(dt, prob.accel_psd))(prob.dt_s)
-    lr = jax.vmap(lambda dt: _q_inv_sqrt(dt, prob.angular_accel_psd))(prob.dt_s)
+    """(N-1, 2, K, K): [translation, rotation] Q^-1/2 per interval."""
+    order = MOTION_ORDER[settings.motion]
+    lt = jax.vmap(lambda dt: _q_inv_sqrt(dt, prob.psd_translation, order))(prob.dt_s)
+    lr = jax.vmap(lambda dt: _q_inv_sqrt(dt, prob.psd_rotation, order))(prob.dt_s)
     return jnp.stack([lt, lr], axis=1)
 
 
@@ -286,9 +360,10 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
     Hin = jnp.einsum("nl,nlai,nlaj->nij", jnp.where(inlier, w, 0.0), Jm, Jm)
     red_m = 2 * jnp.sum(inlier) - jnp.einsum("nij,nji->", Hin, cov[:, :6, :6])
     chi2_m = jnp.sum(jnp.where(inlier, s, 0.0))
-    # Prior rows 0:6 are translation (position, velocity), 6:12 rotation (attitude, rate).
+    # Prior rows 0:3K are translation (position and its rates), 3K:6K rotation (attitude, rates).
+    half = 3 * MOTION_ORDER[settings.motion]
     chi2_p, red_p = [], []
-    for rows in (slice(0, 6), slice(6, 12)):
+    for rows in (slice(0, half), slice(half, 2 * half)):
         A, B = Ja[:, rows], Jb[:, rows]
         share = (jnp.einsum("nki,nkj,nji->", A, A, cov[:-1]) + jnp.einsum("nki,nkj,nji->", B, B, cov[1:])
                  + 2 * jnp.einsum("nki,nkj,nij->", A, B, cov_up))
@@ -298,14 +373,14 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
 
 
 def dense_normal_equations(camera: Camera, x: State, x0: State, prob: Problem, settings: BatchSettings):
-    """(H (12N, 12N), g (12N,)) assembled densely from the same blocks, for checks and small problems."""
+    """(H (SN, SN), g (SN,)) assembled densely from the same blocks, for checks and small problems."""
     _, D, U, g = _linearize(camera, x, x0, prob, _prior_whiteners(prob, settings), settings)
-    n = D.shape[0]
-    H = jnp.zeros((n * STATE_DIM, n * STATE_DIM), D.dtype)
+    n, b = D.shape[0], D.shape[1]
+    H = jnp.zeros((n * b, n * b), D.dtype)
     for k in range(n):
-        s = slice(k * STATE_DIM, (k + 1) * STATE_DIM)
+        s = slice(k * b, (k + 1) * b)
         H = H.at[s, s].set(D[k])
         if k + 1 < n:
-            s2 = slice((k + 1) * STATE_DIM, (k + 2) * STATE_DIM)
+            s2 = slice((k + 1) * b, (k + 2) * b)
             H = H.at[s, s2].set(U[k]).at[s2, s].set(U[k].T)
     return H, g.reshape(-1)

@@ -18,6 +18,15 @@ s = (1 - rho) / 2 * (image speed) * (window length) off the window centre's; a b
 events than its LED's usual count has a foreign share f = (n - n_ref) / n (a merged reflection)
 up to its radius away, s = f sqrt(A / pi). The floor is what is left (pixel grid, calibration).
 
+Along the LED's image motion u (px/s) the centroid has a further error: it is the image position
+at the mean time of the blob's events, not at the window's centre. A blinking LED's events come
+in bursts, one lattice of period 1/f (f: the LED's frequency) for each edge polarity, and a
+window holds whole periods of it only by chance: the lattice's phase within the window is
+uniform, so the mean event time is off the centre by U(-1/(2f), 1/(2f)), variance 1 / (12 f^2),
+and the centroid by u times that (``along_px``, its standard deviation times its direction:
+u / (f sqrt 12)). bench/RESULTS.md, issue 17, checks it against the simulator (the along-motion
+errors scale with image speed and with 1/f).
+
 The per-window poses that agree with their neighbours (a running median) initialise the solver,
 interpolated in time between them (linear positions, slerp attitudes) and held at the ends.
 
@@ -58,13 +67,22 @@ class BatchEstimatorSettings:
 
     solver: BatchSettings = field(default_factory=BatchSettings)
     """Robust loss, weak priors and LM iterations (evproc.kernels.batch_pose)."""
+    jerk_psd: float = 4.0
+    """White jerk power spectral density of the constant-acceleration prior (the default
+    ``solver.motion``), m^2/s^5: Singer's manoeuvre model, an acceleration of rms a and correlation
+    time tau driven by white jerk of PSD 2 a^2 / tau; 4 is a quadrotor manoeuvring at 1.4 m/s^2
+    rms over 1 s (the same a and tau as ``accel_psd``)."""
+    angular_jerk_psd: float = 4.0
+    """White angular-jerk power spectral density of the constant-acceleration prior, rad^2/s^5 (as
+    ``jerk_psd``: 1 rad/s^2 rms over 0.5 s, the same as ``angular_accel_psd``)."""
     accel_psd: float = 4.0
-    """White linear-acceleration power spectral density of the motion prior, m^2/s^3: an
-    acceleration of rms a that decorrelates over tau has a low-frequency PSD of 2 a^2 tau; 4 is a
-    quadrotor manoeuvring at 1.4 m/s^2 rms over 1 s."""
+    """White linear-acceleration power spectral density of the constant-velocity prior
+    (``solver.motion: constant_velocity``), m^2/s^3: the low-frequency PSD 2 a^2 tau of an
+    acceleration of rms a that decorrelates over tau; 4 is a quadrotor manoeuvring at 1.4 m/s^2
+    rms over 1 s."""
     angular_accel_psd: float = 1.0
-    """White angular-acceleration power spectral density of the motion prior, rad^2/s^3 (as
-    ``accel_psd``: 1 rad/s^2 rms over 0.5 s, a pilot's yaw swings and the tilts that accelerate)."""
+    """White angular-acceleration power spectral density of the constant-velocity prior, rad^2/s^3
+    (as ``accel_psd``: 1 rad/s^2 rms over 0.5 s, a pilot's yaw swings and the tilts that accelerate)."""
     pixel_floor_px: float = 0.01
     """Centroid noise that neither the events' spread nor a partly seen window explains, px (the
     pixel grid's bias of a few-pixel blob's centroid; add a real camera's calibration error here)."""
@@ -76,9 +94,9 @@ class BatchEstimatorSettings:
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
     configured widen the reported sigmas; 0: keep the configured noise, rounds."""
     process_factor_range: tuple[float, float] = (1.0, 1.0)
-    """Bounds of the process-noise PSDs, estimated in the calibration rounds, relative to
-    ``accel_psd`` and ``angular_accel_psd``; (1, 1) keeps the configured ones (e.g. (0.01, 100):
-    estimate them from the flight; bench/RESULTS.md, issue 17, measures both), 1."""
+    """Bounds of the process-noise PSDs, estimated in the calibration rounds, relative to the
+    configured ones (:attr:`psds`); (1, 1) keeps them (e.g. (0.01, 100): estimate them from the
+    flight; bench/RESULTS.md, issue 17, measures both), 1."""
     max_predict_s: float = 0.5
     """Windows farther than this from any window with an identified LED get no pose, s."""
     segment_s: float = 60.0
@@ -95,6 +113,18 @@ class BatchEstimatorSettings:
     init_min_jump_m: float = 0.3
     """... but never less than this, m."""
 
+    def __post_init__(self) -> None:
+        for name in ("jerk_psd", "angular_jerk_psd", "accel_psd", "angular_accel_psd", "pixel_floor_px"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"batch: {name} must be > 0, got {getattr(self, name)}")
+
+    @property
+    def psds(self) -> tuple[float, float]:
+        """(translation, rotation) PSDs of the configured motion prior (``solver.motion``)."""
+        if self.solver.motion == "constant_acceleration":
+            return self.jerk_psd, self.angular_jerk_psd
+        return self.accel_psd, self.angular_accel_psd
+
 
 @dataclass(frozen=True)
 class FlightProblem:
@@ -105,7 +135,9 @@ class FlightProblem:
     uv: np.ndarray
     """(N, L, 2) identified LED centroids, px (0 where absent)."""
     sigma_px: np.ndarray
-    """(N, L) centroid noise, px."""
+    """(N, L) isotropic centroid noise, px."""
+    along_px: np.ndarray
+    """(N, L, 2) centroid noise along the LED's image motion (direction times standard deviation), px."""
     mask: np.ndarray
     """(N, L) bool: LED j was identified in window k."""
     init: State
@@ -123,15 +155,18 @@ def _running_median(a: np.ndarray, half: int) -> np.ndarray:
 
 
 def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.ndarray], led_ids: np.ndarray,
-                 settings: "BatchEstimatorSettings") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(uv (N, L, 2), sigma_px (N, L), mask (N, L)) of the windows ``t_us`` (lengths ``window_us``)
-    from the detection columns; the noise model is the module docstring's."""
+                 led_freqs_hz: np.ndarray, settings: "BatchEstimatorSettings"
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(uv (N, L, 2), sigma_px (N, L), along_px (N, L, 2), mask (N, L)) of the windows ``t_us``
+    (lengths ``window_us``) from the detection columns of LEDs ``led_ids`` blinking at
+    ``led_freqs_hz``; the noise model is the module docstring's."""
     n, n_led = len(t_us), len(led_ids)
     uv, sigma, mask = np.zeros((n, n_led, 2)), np.ones((n, n_led)), np.zeros((n, n_led), bool)
+    along = np.zeros((n, n_led, 2))
     lid = np.asarray(blobs["led_id"])
     keep = np.isin(lid, led_ids)
     if not keep.any():
-        return uv, sigma, mask
+        return uv, sigma, along, mask
     k = np.searchsorted(t_us, blobs["t_us"][keep])
     if np.any(k >= n) or np.any(t_us[np.minimum(k, n - 1)] != blobs["t_us"][keep]):
         raise PipelineError("batch: detections name windows that the pose table lacks")
@@ -153,9 +188,17 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
         n_ref = _running_median(ev, settings.count_median_windows)
         # Image speed, px/s: the running median of the LED's speeds between its detections (robust
         # to a stray blob that took the LED's identity).
-        step = np.linalg.norm(np.diff(uv[seen, col], axis=0), axis=1) / np.maximum(np.diff(ts[seen]), 1e-9)
+        vel = np.diff(uv[seen, col], axis=0) / np.maximum(np.diff(ts[seen]), 1e-9)[:, None]
+        step = np.linalg.norm(vel, axis=1)
         speed = _running_median(np.concatenate([step[:1], step]), settings.count_median_windows) \
             if seen.size >= 2 else np.zeros(seen.size)
+        # Image velocity at each detection (the mean of the steps before and after it), its
+        # direction and the running median speed: the mean-event-time error (module docstring).
+        if seen.size >= 2:
+            v_pad = np.concatenate([vel[:1], vel, vel[-1:]])
+            v_at = 0.5 * (v_pad[:-1] + v_pad[1:])
+            u = v_at / np.maximum(np.linalg.norm(v_at, axis=1, keepdims=True), 1e-12)
+            along[seen, col] = u * (speed / (led_freqs_hz[col] * np.sqrt(12.0)))[:, None]
         # An LED that appears or vanishes (hidden by the airframe, leaving the image) within a window
         # is seen in it for a share rho ~ n / n_ref of the window, and missed in the window before or
         # after: its centroid is the image position's mean over that share, (1 - rho) / 2 of the
@@ -173,7 +216,7 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
         shift = np.hypot(shift, f * np.sqrt(area[seen, col] / np.pi))
         var[seen, col] += 0.5 * shift**2  # a shift in an unknown direction: half per axis
     sigma[mask] = np.sqrt(var[mask])
-    return uv, sigma, mask
+    return uv, sigma, along, mask
 
 
 _CHAIN_LOOKBACK = 64  # earlier valid poses a pose may follow in the consistent chain
@@ -227,21 +270,24 @@ def initial_states(t_us: np.ndarray, poses: dict[str, np.ndarray], settings: "Ba
     else:
         R = Slerp(ts[idx], Rotation.from_quat(q))(np.clip(ts, ts[idx[0]], ts[idx[-1]])).as_matrix()
     v = np.gradient(t, ts, axis=0) if len(ts) > 1 else np.zeros_like(t)
-    return State(t, R, v, np.zeros_like(t))
+    zero = np.zeros_like(t)
+    return State(t, R, v, zero, zero, zero)
 
 
 def build_problem(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], led_ids: np.ndarray,
-                  settings: BatchEstimatorSettings) -> FlightProblem | None:
+                  led_freqs_hz: np.ndarray, settings: BatchEstimatorSettings) -> FlightProblem | None:
     """The flight's problem from merged per-window pose rows and detections (None: nothing to solve)."""
     t_us = np.asarray(poses["t_us"], np.int64)
     if t_us.size > 1 and np.any(np.diff(t_us) <= 0):
         raise PipelineError("batch: pose rows must be in strictly increasing time order")
     window_us = np.asarray(poses["window_t1_us"], np.int64) - np.asarray(poses["window_t0_us"], np.int64)
-    uv, sigma, mask = measurements(t_us, window_us, blobs, np.asarray(led_ids), settings)
+    uv, sigma, along, mask = measurements(t_us, window_us, blobs, np.asarray(led_ids),
+                                          np.asarray(led_freqs_hz, np.float64), settings)
     init = initial_states(t_us, poses, settings)
     if init is None or not mask.any():
         return None
-    return FlightProblem(t_us, uv, sigma, mask, init, np.asarray(poses["flags"], np.uint32))
+    return FlightProblem(t_us=t_us, uv=uv, sigma_px=sigma, along_px=along, mask=mask, init=init,
+                         flags=np.asarray(poses["flags"], np.uint32))
 
 
 def segments(n: int, core: int, halo: int) -> list[tuple[int, int, int, int]]:
@@ -257,11 +303,12 @@ def segments(n: int, core: int, halo: int) -> list[tuple[int, int, int, int]]:
 
 
 def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np.ndarray, sigma_px: np.ndarray,
-                  mask: np.ndarray, init: State, settings: BatchEstimatorSettings) -> dict[str, np.ndarray]:
+                  along_px: np.ndarray, mask: np.ndarray, init: State, settings: BatchEstimatorSettings
+                  ) -> dict[str, np.ndarray]:
     """Solve one run of windows (arrays as in :class:`FlightProblem`); states and covariances as numpy.
 
-    The run is padded at its end to a multiple of ``pad_windows`` with windows without LEDs, which
-    the prior carries freely and so do not change the estimate of the real ones.
+    The run is padded at its end to a multiple of ``pad_windows`` with windows without LEDs or
+    anchors, which the prior carries freely and so do not change the estimate of the real ones.
     """
     n = len(t_us)
     if n < 2:
@@ -269,6 +316,7 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
     size = -(-n // settings.pad_windows) * settings.pad_windows
     pad = size - n
     step = float(np.median(np.diff(t_us))) * 1e-6
+    psd = settings.psds
     dt = np.concatenate([np.diff(t_us) * 1e-6, np.full(pad, step)])
 
     def ext(a, fill=None):
@@ -277,9 +325,9 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
         return np.concatenate([a, tail], axis=0)
 
     prob = Problem(uv=jnp.asarray(ext(uv, 0.0)), sigma_px=jnp.asarray(ext(sigma_px, 1.0)),
+                   along_px=jnp.asarray(ext(along_px, 0.0)),
                    mask=jnp.asarray(ext(mask, False)), points_m=jnp.asarray(points_m, jnp.float64),
-                   dt_s=jnp.asarray(dt), accel_psd=jnp.float64(settings.accel_psd),
-                   angular_accel_psd=jnp.float64(settings.angular_accel_psd))
+                   dt_s=jnp.asarray(dt), anchored=jnp.asarray(ext(np.ones(n, bool), False)), psd_translation=jnp.float64(psd[0]), psd_rotation=jnp.float64(psd[1]))
     x0 = State(*(jnp.asarray(ext(a), jnp.float64) for a in init))
     sol = solve_batch(camera, x0, prob, settings.solver)
     scale_px, scale_psd = 1.0, np.ones(2)
@@ -301,12 +349,13 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
             break
         scale_px *= np.sqrt(f_m)
         scale_psd = new_psd
-        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m),
-                             accel_psd=jnp.float64(settings.accel_psd * scale_psd[0]),
-                             angular_accel_psd=jnp.float64(settings.angular_accel_psd * scale_psd[1]))
+        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m), along_px=prob.along_px * np.sqrt(f_m),
+                             psd_translation=jnp.float64(psd[0] * scale_psd[0]),
+                             psd_rotation=jnp.float64(psd[1] * scale_psd[1]))
         sol = solve_batch(camera, sol.state, prob, settings.solver)
     return {"t": np.asarray(sol.state.t)[:n], "R": np.asarray(sol.state.R)[:n], "v": np.asarray(sol.state.v)[:n],
-            "w": np.asarray(sol.state.w)[:n], "cov": np.asarray(sol.cov)[:n], "res": np.asarray(sol.residual_px)[:n],
+            "w": np.asarray(sol.state.w)[:n], "a": np.asarray(sol.state.a)[:n],
+            "alpha": np.asarray(sol.state.alpha)[:n], "cov": np.asarray(sol.cov)[:n], "res": np.asarray(sol.residual_px)[:n],
             "iterations": int(sol.iterations), "pixel_scale": scale_px,
             "process_scale": tuple(float(f) for f in scale_psd)}
 

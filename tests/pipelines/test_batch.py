@@ -102,10 +102,16 @@ def test_every_window_gets_an_accurate_pose_with_calibrated_sigma(rng, lens):
 def test_segmented_solve_equals_the_whole_flight_solve(rng):
     n = 120
     _, _, rows, blobs, model, _ = _flight(rng, n)
-    prob = batch.build_problem(rows, blobs, model.led_ids, SETTINGS)
+    prob = batch.build_problem(rows, blobs, model.led_ids, model.led_freqs_hz, SETTINGS)
     whole, n_seg = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=SETTINGS)
     assert n_seg == 1
-    seg = replace(SETTINGS, segment_s=1.0, halo_s=0.6)  # 50-window cores, 30-window halos
+    # 50-window cores, 50-window halos: the white-jerk prior carries a state further than the
+    # white-acceleration one (30-window halos sufficed for that; here they leave up to 0.59 sigma).
+    # Both solves run to convergence: in the weakly observed final 2-LED stretch the default 30 LM
+    # iterations leave the whole and the segmented solves up to 0.4 sigma apart.
+    converged = replace(SETTINGS, solver=replace(SETTINGS.solver, max_iterations=200))
+    whole, _ = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=converged)
+    seg = replace(converged, segment_s=1.0, halo_s=1.0)
     parts, n_seg = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=seg,
                                 schedule=ScheduleSettings(n_workers=0))
     assert n_seg == 3
@@ -118,11 +124,11 @@ def test_segmented_solve_equals_the_whole_flight_solve(rng):
 def test_process_noise_is_estimated_within_its_bounds_only_when_asked(rng):
     n = 120
     _, _, rows, blobs, model, _ = _flight(rng, n)
-    prob = batch.build_problem(rows, blobs, model.led_ids, SETTINGS)
+    prob = batch.build_problem(rows, blobs, model.led_ids, model.led_freqs_hz, SETTINGS)
 
     def scale(**kw):
-        out = batch.solve_segment(model.camera, LEDS, prob.t_us, prob.uv, prob.sigma_px, prob.mask, prob.init,
-                                  replace(SETTINGS, **kw))
+        out = batch.solve_segment(model.camera, LEDS, prob.t_us, prob.uv, prob.sigma_px, prob.along_px, prob.mask,
+                                  prob.init, replace(SETTINGS, **kw))
         return np.asarray(out["process_scale"])
 
     np.testing.assert_array_equal(scale(), [1.0, 1.0])  # the default keeps the configured PSDs
@@ -156,7 +162,7 @@ def test_pixel_noise_grows_where_a_window_saw_the_led_part_of_the_time():
     nev = np.array([1000, 2000, 1000, 500, 1000, 1000, 500])
     blobs = {"t_us": t_us[seen], "led_id": np.zeros(7, np.int64), "n_events": nev,
              "x_px": 100.0 * seen, "y_px": np.full(7, 50.0), "area_px": np.full(7, 30)}
-    _, sigma, mask = batch.measurements(t_us, window_us, blobs, np.array([0]), SETTINGS)
+    _, sigma, along, mask = batch.measurements(t_us, window_us, blobs, np.array([0]), np.array([1000.0]), SETTINGS)
     floor2 = SETTINGS.pixel_floor_px**2
     stat = np.sqrt(floor2 + 30 / (4 * np.pi * nev))
     np.testing.assert_array_equal(mask[:, 0], np.arange(n) < 7)
@@ -168,6 +174,10 @@ def test_pixel_noise_grows_where_a_window_saw_the_led_part_of_the_time():
     np.testing.assert_allclose(sigma[6, 0], np.sqrt(stat[6] ** 2 + 0.5 * 25.0**2), rtol=1e-9)
     # Window 1: twice the LED's usual events, half of them foreign, up to the blob's radius away.
     np.testing.assert_allclose(sigma[1, 0], np.sqrt(stat[1] ** 2 + 0.5 * (0.5 * np.sqrt(30 / np.pi)) ** 2), rtol=1e-9)
+    # Along the motion (+x, 5000 px/s): the mean event time of a 1000 Hz LED is off the window
+    # centre by U(-0.5, 0.5) ms, so the centroid by 5000 px/s * 1 ms / sqrt(12) rms along x.
+    np.testing.assert_allclose(along[:7, 0], np.tile([5000.0 * 1e-3 / np.sqrt(12.0), 0.0], (7, 1)), rtol=1e-9)
+    np.testing.assert_array_equal(along[7], 0.0)
 
 
 def test_initial_poses_keep_the_majority_branch_of_p3p_roots(rng):
