@@ -90,9 +90,11 @@ class RunConfig:
     """Stereo pipeline parameters."""
     temporal: TemporalSettings = field(default_factory=TemporalSettings)
     """Gating and smoothing (estimator 'window')."""
-    estimator: Literal["window", "batch"] = "window"
-    """Constellation poses: each window on its own (P3P/PnP, then ``temporal``) or all windows at once
-    (robust batch estimation with a motion prior: a pose also in 2-, 1- and 0-LED windows)."""
+    estimator: Literal["window", "batch"] | None = None
+    """Poses: each window on its own (window: P3P/PnP, then ``temporal``) or all windows at once
+    (batch, constellation only: robust batch estimation with a motion prior, a pose also in 2-, 1-
+    and 0-LED windows). None: batch for the constellation pipeline, window for ring and stereo
+    (resolved when the config is built, so run.json records the estimator that ran)."""
     batch: BatchEstimatorSettings = field(default_factory=BatchEstimatorSettings)
     """Batch estimator parameters."""
     partition: PartitionSettings = field(default_factory=PartitionSettings)
@@ -110,6 +112,8 @@ class RunConfig:
             raise ConfigError(f"config: pipeline {self.pipeline!r} needs 'recording'")
         if self.pipeline in ("ring", "constellation") and self.marker is None:
             raise ConfigError(f"config: pipeline {self.pipeline!r} needs 'marker'")
+        if self.estimator is None:  # frozen: the per-pipeline default is resolved once, here
+            object.__setattr__(self, "estimator", "batch" if self.pipeline == "constellation" else "window")
         if self.estimator == "batch" and self.pipeline != "constellation":
             raise ConfigError(f"config: estimator 'batch' needs pipeline 'constellation', not {self.pipeline!r}")
         if self.t_start_s is not None and self.t_end_s is not None and self.t_end_s <= self.t_start_s:

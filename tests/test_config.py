@@ -31,6 +31,16 @@ def test_minimal_config_fills_every_default_and_resolves_paths(tmp_path):
     assert dumped["temporal"]["alpha"]["alpha"] == 0.09
 
 
+def test_estimator_default_resolves_per_pipeline(tmp_path):
+    # Batch where it exists (constellation), window for the others; run.json records the resolved one.
+    assert load_run_config(_write(tmp_path, BASE)).estimator == "batch"
+    assert load_run_config(_write(tmp_path, {**BASE, "pipeline": "ring"})).estimator == "window"
+    cfg = load_run_config(_write(tmp_path, {**BASE, "estimator": "window"}))
+    assert cfg.estimator == "window" and config_to_dict(cfg)["estimator"] == "window"
+    cv = load_run_config(_write(tmp_path, {**BASE, "batch": {"solver": {"motion": "constant_velocity"}}}))
+    assert cv.batch.psds == (cv.batch.accel_psd, cv.batch.angular_accel_psd)
+
+
 def test_nested_overrides(tmp_path):
     cfg = load_run_config(_write(tmp_path, {**BASE, "pipeline": "ring", "ring": {"output_hz": 200, "method": "papers"},
                                             "temporal": {"kalman": {"enabled": True}},
@@ -55,6 +65,11 @@ def test_nested_overrides(tmp_path):
     ({**BASE, "format": "evproc-run/9"}, ["format"]),
     ({**BASE, "ring": {"prior_normal_cam": [0, 1]}}, ["ring.prior_normal_cam must be a list of 3 values"]),
     ({**BASE, "ring": {"prior_normal_cam": [0, "up", 1]}}, ["ring.prior_normal_cam[1] must be a number"]),
+    ({**BASE, "estimator": "kalman"}, ["estimator is 'kalman'", "'window', 'batch'"]),
+    ({**BASE, "pipeline": "ring", "estimator": "batch"}, ["estimator 'batch' needs pipeline 'constellation'"]),
+    ({**BASE, "batch": {"solver": {"motion": "jerk"}}},
+     ["batch.solver.motion is 'jerk'", "'constant_acceleration', 'constant_velocity'"]),
+    ({**BASE, "batch": {"jerk_psd": 0}}, ["batch: jerk_psd must be > 0"]),
 ])
 def test_bad_configs_name_the_key(tmp_path, data, words):
     path = _write(tmp_path, data)

@@ -17,6 +17,8 @@ def test_demo_runs_end_to_end(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "ATE rmse" in proc.stdout and "clock offset" in proc.stdout
+    # The constellation default is the batch estimator: a pose in the windows with 2 LEDs too.
+    assert "coverage" in proc.stdout and "(batch estimator)" in proc.stdout
     for name in ("flight/recording.raw", "flight.zarr/zarr.json", "run/poses.parquet", "run/poses.tum",
                  "report/index.html", "report/metrics.json"):
         assert (out / name).exists(), name

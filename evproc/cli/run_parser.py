@@ -28,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", type=Path, help="output folder")
     parser.add_argument("--pipeline", choices=["ring", "constellation", "stereo"], help="pipeline to run")
     parser.add_argument("--estimator", choices=["window", "batch"],
-                        help="poses per window (window) or estimated over the whole flight (batch; constellation)")
+                        help="poses per window (window) or estimated over the whole flight (batch; constellation "
+                        "only); default: batch for constellation, window otherwise")
     parser.add_argument("--scheduler", help="address of a running dask scheduler: tcp/tls/ucx://HOST:PORT, e.g. "
                         "tcp://host:8786")
     parser.add_argument("--workers", type=int, help="local worker processes (0: run in this process)")

@@ -42,8 +42,11 @@ def _tree_bytes(out: Path) -> dict[str, bytes]:
 
 
 def test_constellation_tracks_ground_truth_and_ignores_chunking(uvdar, tmp_path):
-    one = run(config=_config(uvdar, tmp_path / "one", partition={"n_chunks": 1}), log=lambda m: None)
-    four = run(config=_config(uvdar, tmp_path / "four", partition={"n_chunks": 4}), log=lambda m: None)
+    # The per-window estimator (the batch one, the constellation default, is tested below).
+    one = run(config=_config(uvdar, tmp_path / "one", partition={"n_chunks": 1}, estimator="window"),
+              log=lambda m: None)
+    four = run(config=_config(uvdar, tmp_path / "four", partition={"n_chunks": 4}, estimator="window"),
+               log=lambda m: None)
     assert one.schedule.n_chunks == 1 and four.schedule.n_chunks == 4
     assert _tree_bytes(tmp_path / "one") == _tree_bytes(tmp_path / "four")
     poses = pq.read_table(tmp_path / "one" / "poses.parquet").to_pydict()
@@ -77,7 +80,9 @@ def _window_centres(result) -> np.ndarray:
 
 
 def test_batch_estimator_gives_a_pose_where_two_leds_are_seen(uvdar, tmp_path):
-    res = run(config=_config(uvdar, tmp_path / "b", estimator="batch"), log=lambda m: None)
+    config = _config(uvdar, tmp_path / "b")
+    assert config.estimator == "batch"  # the constellation pipeline's default
+    res = run(config=config, log=lambda m: None)
     poses = pq.read_table(tmp_path / "b" / "poses.parquet").to_pydict()
     t_us = np.array(poses["t_us"])
     centres = _window_centres(res)
