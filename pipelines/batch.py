@@ -327,7 +327,8 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
     prob = Problem(uv=jnp.asarray(ext(uv, 0.0)), sigma_px=jnp.asarray(ext(sigma_px, 1.0)),
                    along_px=jnp.asarray(ext(along_px, 0.0)),
                    mask=jnp.asarray(ext(mask, False)), points_m=jnp.asarray(points_m, jnp.float64),
-                   dt_s=jnp.asarray(dt), anchored=jnp.asarray(ext(np.ones(n, bool), False)), psd_translation=jnp.float64(psd[0]), psd_rotation=jnp.float64(psd[1]))
+                   dt_s=jnp.asarray(dt), anchored=jnp.asarray(ext(np.ones(n, bool), False)),
+                   psd_translation=jnp.float64(psd[0]), psd_rotation=jnp.float64(psd[1]))
     x0 = State(*(jnp.asarray(ext(a), jnp.float64) for a in init))
     sol = solve_batch(camera, x0, prob, settings.solver)
     scale_px, scale_psd = 1.0, np.ones(2)
@@ -355,7 +356,8 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
         sol = solve_batch(camera, sol.state, prob, settings.solver)
     return {"t": np.asarray(sol.state.t)[:n], "R": np.asarray(sol.state.R)[:n], "v": np.asarray(sol.state.v)[:n],
             "w": np.asarray(sol.state.w)[:n], "a": np.asarray(sol.state.a)[:n],
-            "alpha": np.asarray(sol.state.alpha)[:n], "cov": np.asarray(sol.cov)[:n], "res": np.asarray(sol.residual_px)[:n],
+            "alpha": np.asarray(sol.state.alpha)[:n], "cov": np.asarray(sol.cov)[:n],
+            "res": np.asarray(sol.residual_px)[:n],
             "iterations": int(sol.iterations), "pixel_scale": scale_px,
             "process_scale": tuple(float(f) for f in scale_psd)}
 
