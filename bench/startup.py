@@ -11,7 +11,11 @@ loading (its monitoring events; wall time, so inflated by the machine's load), t
 programs run with the process CPU seconds of their first calls (loading or exporting, lowering,
 compiling or loading), and the exported programs loaded and exported, from run.json.
 
-Run: ``python bench/startup.py FLIGHT [FLIGHT ...] [--rounds 2] [--cold | --cache DIR] [--work /tmp/evproc-bench-startup]``
+``--compare threads`` instead pairs the default local cluster (2 worker processes) with
+``--threads`` (2 worker threads of the ``evproc run`` process), exported programs on in both.
+
+Run: ``python bench/startup.py FLIGHT [FLIGHT ...] [--rounds 2] [--compare exported|threads]
+[--cold | --cache DIR] [--work /tmp/evproc-bench-startup]``
 (a FLIGHT is a folder that ``evproc simulate`` wrote).
 """
 
@@ -32,11 +36,11 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def evproc_run(config: Path, out: Path, env: dict[str, str]) -> dict:
+def evproc_run(config: Path, out: Path, env: dict[str, str], flags: tuple[str, ...] = ()) -> dict:
     """Wall s, CPU s of the CLI process and its children, and run.json's compilation figures."""
     c0, w0 = _children_cpu_s(), time.perf_counter()
     subprocess.run([sys.executable, "-m", "evproc.cli.main", "run", str(config), "-o", str(out), "--overwrite",
-                    "--no-progress"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                    "--no-progress", *flags], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                    env={**os.environ, **env})
     wall, cpu = time.perf_counter() - w0, _children_cpu_s() - c0
     return {"wall_s": wall, "cpu_s": cpu, "load": os.getloadavg()[0],
@@ -62,7 +66,12 @@ def main() -> None:
     ap.add_argument("--cold", action="store_true", help="start from empty caches under --work")
     ap.add_argument("--cache", type=Path, help="EVPROC_JAX_CACHE of the runs (default: the user's)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/evproc-bench-startup"), help="outputs and caches")
+    ap.add_argument("--compare", choices=("exported", "threads"), default="exported",
+                    help="exported: exported programs off/on (2 worker processes); threads: 2 worker processes "
+                         "against the local cluster of threads (--threads), exported programs on")
     args = ap.parse_args()
+    modes = {"exported": (("off", ()), ("on", ())),
+             "threads": (("processes", ()), ("threads", ("--threads",)))}[args.compare]
     args.work.mkdir(parents=True, exist_ok=True)
     env = {}
     if args.cold:
@@ -70,7 +79,8 @@ def main() -> None:
     elif args.cache:
         env["EVPROC_JAX_CACHE"] = str(args.cache)
     print(f"load average at start {os.getloadavg()[0]:.1f}; caches {env.get('EVPROC_JAX_CACHE', 'default')}")
-    print("| flight | round | exported programs | wall s | CPU s (tree) | load | x real time | hit rate | "
+    column = "exported programs" if args.compare == "exported" else "local cluster"
+    print(f"| flight | round | {column} | wall s | CPU s (tree) | load | x real time | hit rate | "
           "trace/lower/compile-or-load s per worker |")
     print("|---|---|---|---|---|---|---|---|---|")
     for flight in args.flights:
@@ -82,10 +92,12 @@ def main() -> None:
         config.write_text(f"recording: {flight / 'recording.zarr'}\ncamera: {flight / 'camchain.yaml'}\n"
                           f"marker: {flight / 'marker.yaml'}\npipeline: constellation\n")
         for r in range(args.rounds):
-            for mode in ("off", "on"):
-                res = evproc_run(config, args.work / f"out-{flight.name}", {**env, "EVPROC_EXPORTED_PROGRAMS": mode})
+            for mode, flags in modes:
+                exported = "off" if mode == "off" else "on"
+                res = evproc_run(config, args.work / f"out-{flight.name}",
+                                 {**env, "EVPROC_EXPORTED_PROGRAMS": exported}, flags)
                 c = res["cache"]
-                rate = f"{c['hit_rate']}" + (f", exported {c['exported_hit_rate']}" if mode == "on" else "")
+                rate = f"{c['hit_rate']}" + (f", exported {c['exported_hit_rate']}" if exported == "on" else "")
                 print(f"| {flight.name} | {r + 1} | {mode} | {res['wall_s']:.1f} | {res['cpu_s']:.1f} | "
                       f"{res['load']:.1f} | {duration_s / res['wall_s']:.2f} | {rate} | {_per_process(c)} |",
                       flush=True)
