@@ -62,11 +62,12 @@ def old_ring_module(tmp: Path, commit: str = BASE_COMMIT):
     return mod
 
 
-def scene_dir(data: Path, range_m: float, duration_s: float, n_leds: int = 96) -> Path:
-    out = data / (f"ring-{range_m:g}m-{duration_s:g}s" + (f"-{n_leds}leds" if n_leds != 96 else ""))
+def scene_dir(data: Path, range_m: float, duration_s: float, n_leds: int = 96, seed: int = 7) -> Path:
+    out = data / (f"ring-{range_m:g}m-{duration_s:g}s" + (f"-{n_leds}leds" if n_leds != 96 else "")
+                  + (f"-seed{seed}" if seed != 7 else ""))
     if not (out / "truth.yaml").exists():
         # Altitude keeps the view ~15-25 deg above the ring plane, as a camera below a flight would.
-        scene = make_scene("ring", duration_s=duration_s, range_m=range_m, altitude_m=0.5 + 0.35 * range_m, seed=7,
+        scene = make_scene("ring", duration_s=duration_s, range_m=range_m, altitude_m=0.5 + 0.35 * range_m, seed=seed,
                            marker=ring_leds_marker(make_scene("ring"), n_leds))
         simulate(scene, out, overwrite=True)
     return out

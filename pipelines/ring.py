@@ -36,6 +36,7 @@ from evproc.kernels.counting import CountSettings, count_windows, dense_mask, ev
 from evproc.kernels.frequency import pixel_frequency
 from evproc.kernels.morphology import MorphologySettings, clean_mask
 from evproc.pipelines.ring_candidates import classify, component_frequency, interval_settings
+from evproc.pipelines.ring_motion import burst_velocity, compensated_image
 from evproc.pipelines.ring_pose import ellipse_conic
 from evproc.pipelines.settings import RingSettings
 from evproc.pipelines.windows import build_table, empty_pose_row, iter_window_events, steps_us
@@ -90,6 +91,10 @@ def validate(settings: RingSettings, model: RingModel) -> None:
         raise PipelineError(f"ring.prior_normal_cam must be a non-zero 3-vector, got {s.prior_normal_cam!r}")
     if s.method not in ("conic", "papers"):
         raise PipelineError(f"ring.method must be 'conic' or 'papers', got {s.method!r}")
+    if s.conic_scale not in ("tips", "plane"):
+        raise PipelineError(f"ring.conic_scale must be 'tips' or 'plane', got {s.conic_scale!r}")
+    if not s.min_compensated_edges > 0:
+        raise PipelineError(f"ring.min_compensated_edges must be > 0, got {s.min_compensated_edges}")
     if not 0 < s.freq_tolerance < 0.5 or s.min_periods < 1 or s.min_burst_events < 1 or s.burst_us <= 0:
         raise PipelineError(f"ring: freq_tolerance must be in (0, 0.5) and min_periods, min_burst_events, burst_us "
                             f"> 0; got {s.freq_tolerance}, {s.min_periods}, {s.min_burst_events}, {s.burst_us}")
@@ -122,6 +127,12 @@ class RingDetection:
     """Binary-frame counts summed over the ring pixels in the window."""
     blink_hz: float
     """Blink frequency of the ring from its event times (burst-to-burst periods), Hz."""
+    pixel_events: np.ndarray | None = None
+    """(n,) events of each of ``pixels_xy`` in the window (moved events with ``motion_compensation``);
+    None: all equal."""
+    velocity_px_s: np.ndarray | None = None
+    """(2,) image velocity of the ring in the window (``motion_compensation``; then ``pixels_xy`` and the
+    key points are those of its events moved to the window's mid time), px/s; None without."""
 
 
 @dataclass(frozen=True)
@@ -160,6 +171,39 @@ def remeasure_mixed(ev: Events, t0_us: int, ev_pix: np.ndarray, ev_comp: np.ndar
     comp = np.where(ring_pixel[ev_pix], ev_comp, 0)
     f2, c2 = component_frequency(ev, t0_us, comp, freq.size, s, freq_hz)
     return np.where(mixed, f2, freq), np.where(mixed, c2, coherence)
+
+
+def compensate_ring(ev: Events, t0_us: int, window_us: int, comp_map: np.ndarray, vetoed: np.ndarray, ring,
+                    settings: RingSettings, model: RingModel) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The ring's image from its events moved to the window's mid time (``evproc.pipelines.ring_motion``):
+    (pixels (m, 2), their moved-event counts (m,), velocity (2,) px/us), or None without a velocity.
+
+    The ring's events are all events in its members' box (grown by the dilation) on pixels of its
+    members or of no component, off vetoed pixels: the band-passed pixels miss the ends of the motion.
+    A moved pixel is the ring's when it holds at least ``min_compensated_edges`` events per blink edge
+    of the window (a pixel the ring covers fires at each edge); stray events do not pile up on one
+    moved pixel."""
+    s, w, h = settings, model.camera.width, model.camera.height
+    members = np.asarray(ring.members)
+    grow = s.dilation_px
+    x0, y0 = max(int(ring.bbox[0]) - grow, 0), max(int(ring.bbox[1]) - grow, 0)
+    x1, y1 = min(int(ring.bbox[2]) + grow, w - 1), min(int(ring.bbox[3]) + grow, h - 1)
+    allowed = np.isin(comp_map, members) | (comp_map == 0)
+    allowed &= ~vetoed.reshape(-1)
+    ex, ey = ev.x.astype(np.int64), ev.y.astype(np.int64)
+    sel = (ex >= x0) & (ex <= x1) & (ey >= y0) & (ey <= y1)
+    sel[sel] = allowed[ey[sel] * w + ex[sel]]
+    t = (ev.t[sel] - t0_us).astype(np.float64)
+    x, y = ex[sel].astype(np.float64), ey[sel].astype(np.float64)
+    velocity = burst_velocity(t, x, y, model.freq_hz)
+    if velocity is None:
+        return None
+    n_edges = 2.0 * model.freq_hz * window_us * 1e-6
+    xy, counts = compensated_image(t, x, y, velocity, 0.5 * window_us, w, h,
+                                   max(int(np.ceil(s.min_compensated_edges * n_edges)), 1))
+    if xy.shape[0] < 5:
+        return None
+    return xy, counts, velocity
 
 
 def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
@@ -235,6 +279,11 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
             return WindowRing(None, cands)
     mine = np.isin(pix_comp, ring.members)
     xy, weights = xy_all[mine], pix_w[mine]
+    velocity = None
+    if s.motion_compensation:
+        moved = compensate_ring(ev, t0_us, window_us, comp_map, vetoed, ring, s, model)
+        if moved is not None:
+            xy, weights, velocity = moved
     x, y = xy[:, 0], xy[:, 1]
     # Extreme points with the kernels' tie-break (components.py): smaller other coordinate wins.
     left = xy[np.lexsort((y, x))[0]]
@@ -242,7 +291,8 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
     top = xy[np.lexsort((x, y))[0]]
     bottom = xy[np.lexsort((x, -y))[0]]
     det = RingDetection(xy, left, right, top, bottom, np.average(xy, axis=0, weights=weights), ring.area_px,
-                        int(weights.sum()), ring.freq_hz)
+                        int(weights.sum()), ring.freq_hz, pixel_events=weights,
+                        velocity_px_s=None if velocity is None else 1e6 * velocity)
     return WindowRing(det, cands, best)
 
 

@@ -78,6 +78,51 @@ def band_midline(points: np.ndarray, n_angles: int) -> np.ndarray:
     return np.stack([np.cos(angle) * mid, np.sin(angle) * mid], axis=1) @ np.linalg.inv(to_unit) + centre
 
 
+def band_ridge(points: np.ndarray, weights: np.ndarray, n_angles: int) -> np.ndarray:
+    """(K, 2) ridge of an elliptical band of (n, 2) points with event counts (n,), K <= n_angles.
+
+    A ring's image is its LED curve blurred by the dots' spread: the count of events a pixel
+    receives falls off on both sides of the curve, so across the band the count-weighted mean
+    position is the curve, also where the band shows no hole (a nearly edge-on ring) and
+    ``band_midline``'s inner radius is ~0. As there, the points are mapped by a first fit to the
+    unit circle; in each of ``n_angles`` sectors the radius is the mean weighted by the squared
+    counts (the bright core dominates the faint rim of stray events); sectors are mapped back.
+    """
+    q = ellipse_conic(points)
+    if q is None:
+        return points
+    a = q[:2, :2]
+    centre = np.linalg.solve(a, -q[:2, 2])
+    w, v = np.linalg.eigh(a / (centre @ a @ centre - q[2, 2]))
+    if not np.all(w > 0):
+        return points
+    to_unit = v * np.sqrt(w)
+    u = (points - centre) @ to_unit
+    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + np.pi) / (2 * np.pi) * n_angles).astype(np.int64) % n_angles
+    r = np.hypot(u[:, 0], u[:, 1])
+    ww = np.asarray(weights, np.float64) ** 2
+    sw = np.bincount(sector, ww, n_angles)
+    seen = sw > 0
+    angle = (np.flatnonzero(seen) + 0.5) * (2 * np.pi / n_angles) - np.pi
+    mid = np.bincount(sector, ww * r, n_angles)[seen] / sw[seen]
+    return np.stack([np.cos(angle) * mid, np.sin(angle) * mid], axis=1) @ np.linalg.inv(to_unit) + centre
+
+
+def tip_curvature_radius(q: np.ndarray) -> float:
+    """Radius of curvature (px) of the ellipse x^T q x = 0 (pixels) at its leftmost / rightmost point.
+
+    With semi-axes A >= B and the major axis at angle t to the image x axis, at the point whose
+    normal is the x axis: rho = A^2 B^2 / (A^2 cos^2 t + B^2 sin^2 t)^(3/2) (B^2 / A unrotated)."""
+    a = q[:2, :2]
+    c = np.linalg.solve(a, -q[:2, 2])
+    w, v = np.linalg.eigh(a / (c @ a @ c - q[2, 2]))
+    if not np.all(w > 0):
+        return 0.0
+    big, small = 1.0 / np.sqrt(w[0]), 1.0 / np.sqrt(w[1])
+    cos_t, sin_t = v[0, 0], v[1, 0]
+    return float(big**2 * small**2 / (big**2 * cos_t**2 + small**2 * sin_t**2) ** 1.5)
+
+
 def circle_normals(q: np.ndarray) -> np.ndarray:
     """The two unit normals (2, 3) of planes cutting the cone x^T q x = 0 in a circle (sign arbitrary)."""
     _, normals, _ = circle_pose_from_conic(conic_from_matrix(jnp.asarray(q, jnp.float64)), jnp.float64(1.0))
@@ -130,14 +175,31 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     centre, radius, resid = circle_in_plane(b, n)
     if not radius > 0:
         return None
-    s = 0.5 * model.diameter_m / radius
-    c = centre * s
-    # The cut of the rays by a plane seen nearly edge-on is ill-conditioned: a small error of the
-    # normal from a far ring's 20-30 pixels scales the pose by 1.4 (the 24 m scene's first window,
-    # whose ellipse fit is off too). The extreme pixels' range (the papers' eq. (1)-(7)) does not
-    # depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is not reported.
-    if settings.max_size_disagreement > 0:
-        key_range = papers_pose(det, model, dot_radius=False)["distance_m"]
+    if settings.conic_scale == "tips":
+        # The plane cut of a ring seen nearly edge-on is ill-conditioned (its minor axis, a few px,
+        # is below the dots' blur, so the normal is off and the rays' circle 10-25 % too small or
+        # large); its tips are not: the rays through the dot-corrected X_L, X_R (``corrected_tips``)
+        # meet the plane at the ends of the diameter across the line of sight.
+        u_left, u_right = corrected_tips(det) if settings.dot_radius else (float(det.left[0]), float(det.right[0]))
+        tips = np.asarray(unproject(model.camera, np.array([[u_left, det.left[1]], [u_right, det.right[1]]]))[0])
+        d = tips @ n
+        if np.any(np.abs(d) < 1e-9):
+            return None
+        on_plane = tips * (np.sign(np.mean(b @ n)) / d)[:, None]
+        tip_radius_plane = 0.5 * float(np.linalg.norm(on_plane[0] - on_plane[1]))
+        if not tip_radius_plane > 0:
+            return None
+        # No pose where the rays' circle disagrees with the tips beyond max_size_disagreement: the
+        # normal is then wrong (a mis-fitted ellipse), which also moves the centre.
+        if settings.max_size_disagreement > 0 and abs(radius / tip_radius_plane - 1.0) > settings.max_size_disagreement:
+            return None
+        radius = tip_radius_plane
+    c = centre * (0.5 * model.diameter_m / radius)
+    # With the plane's own scale: the extreme pixels' range (the papers' eq. (1)-(7), dot-corrected)
+    # does not depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is
+    # not reported (the 24 m scene's first window: a far ring's mis-fitted ellipse, range 1.4x).
+    if settings.conic_scale == "plane" and settings.max_size_disagreement > 0:
+        key_range = papers_pose(det, model, dot_radius=settings.dot_radius)["distance_m"]
         if abs(float(np.linalg.norm(c)) / key_range - 1.0) > settings.max_size_disagreement:
             return None
     # The body origin sits on the ring axis at the marker's offset along the normal.
@@ -159,7 +221,7 @@ def field_of_view(camera) -> tuple[float, float]:
     return (float(np.arccos(np.clip(b[0] @ b[1], -1, 1))), float(np.arccos(np.clip(b[2] @ b[3], -1, 1))))
 
 
-def tip_dot_radius(xy: np.ndarray, side: str) -> float:
+def tip_dot_radius(xy: np.ndarray, side: str, tip_radius_px: float = 0.0) -> float:
     """Image radius (px) of the LED dot that makes the ring's extreme pixel on ``side`` (left/right).
 
     A bright dot fires pixels out to a radius r beyond its centre, so the extreme pixel lies r
@@ -170,6 +232,11 @@ def tip_dot_radius(xy: np.ndarray, side: str) -> float:
     columns a sparse dot left empty), interpolated between columns. A thin ellipse tip without
     dots gives r ~ 0 (its half-thickness b sqrt(2 s / a) meets s at 2 b^2 / a). Columns are
     counted from the extreme pixel's centre plus half a pixel (its outer edge).
+
+    Past s = r the half-thickness of a dot-dilated curve whose own tip has radius of curvature rho
+    (``tip_radius_px``) grows as r + sqrt(2 rho (s - r)), which meets s at s = r + 2 rho, not at r:
+    a ring seen less edge-on (rho = B^2 / A of 1-2 px from 6 m on) would be corrected by up to 2 rho
+    too much per end, so 2 rho is taken off the crossing.
     """
     x = xy[:, 0] if side == "left" else -xy[:, 0]
     col = np.rint(x - x.min()).astype(np.int64)
@@ -185,30 +252,56 @@ def tip_dot_radius(xy: np.ndarray, side: str) -> float:
     r = float(s[k]) if d[k] >= 0 else float(s[k - 1] + (s[k] - s[k - 1]) * d[k - 1] / (d[k - 1] - d[k]))
     # A band dilated by the dot is at least 2 r thick in every column; scattered pixels (a far,
     # sparse ring) are not a band: r is at most the median half-thickness over the whole span.
-    return min(r, float(np.median(thick)))
+    return max(min(r, float(np.median(thick))) - 2.0 * tip_radius_px, 0.0)
 
 
-def papers_pose(det, model, dot_radius: bool = True) -> dict[str, float]:
+def tip_radius(det) -> float:
+    """Radius of curvature (px) of the ring's LED curve at its left/right tips: of the ellipse through
+    the band's ridge (``band_ridge``, counts per pixel) where the detection has them, else 0."""
+    if det.pixel_events is None or det.pixels_xy.shape[0] < 5:
+        return 0.0
+    q = ellipse_conic(band_ridge(det.pixels_xy, det.pixel_events, 64))
+    return tip_curvature_radius(q) if q is not None else 0.0
+
+
+def corrected_tips(det) -> tuple[float, float]:
+    """X_L, X_R (u, px) of the LED circle's tips: the extreme pixels moved inwards by the dot radius."""
+    # Eq. (1)-(7) take X_L, X_R on the ring's centre line (the LED centres); the extreme pixels
+    # lie one dot image radius beyond it (plus the half pixel of the pixel's own extent).
+    rho = tip_radius(det)
+    u_left = float(det.left[0]) + tip_dot_radius(det.pixels_xy, "left", rho) - 0.5
+    u_right = float(det.right[0]) - tip_dot_radius(det.pixels_xy, "right", rho) + 0.5
+    if not u_right > u_left:
+        return float(det.left[0]), float(det.right[0])
+    return u_left, u_right
+
+
+def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True) -> dict[str, float]:
     """ring-marker-localization-and-attitude.txt eq. (1)-(15) (``evproc.kernels.ring_papers``).
 
     Key points are the extreme ring pixels; the papers' (x, y, z) of eq. (8) has y up and is
     returned in the camera frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
     """
     fov_h, fov_v = field_of_view(model.camera)
-    u_left, u_right = float(det.left[0]), float(det.right[0])
-    if dot_radius:
-        # Eq. (1)-(7) take X_L, X_R on the ring's centre line (the LED centres); the extreme pixels
-        # lie one dot image radius beyond it (plus the half pixel of the pixel's own extent).
-        u_left += tip_dot_radius(det.pixels_xy, "left") - 0.5
-        u_right -= tip_dot_radius(det.pixels_xy, "right") - 0.5
-        if not u_right > u_left:
-            u_left, u_right = float(det.left[0]), float(det.right[0])
+    u_left, u_right = corrected_tips(det) if dot_radius else (float(det.left[0]), float(det.right[0]))
     kp = KeyPoints(u_left=u_left, v_left=det.left[1], u_right=u_right, v_right=det.right[1],
                    v_top=det.top[1], v_bottom=det.bottom[1])
     out = papers_ring_pose(kp, width_px=model.camera.width, height_px=model.camera.height, hfov_rad=fov_h,
                            vfov_rad=fov_v, diameter_m=model.diameter_m)
     x, y, z = (float(v) for v in np.asarray(out.xyz_m))
-    return dict(x_m=x, y_m=-y, z_m=z, distance_m=float(out.rho_m), roll_rad=float(out.roll_rad),
+    if bearing:
+        # Eq. (8) puts y = rho sin(phi) sin(theta), zero on the image's vertical centre line whatever
+        # theta: 1-5 % of the range across the line of sight in the ring scenes. The ring centre lies
+        # on the camera's ray through the key points' mid-point (X_O, Y_O) of eq. (1), (2).
+        # Eq. (7) is the depth f D / (X_R - X_L) of the diameter X_L X_R (eq. (3)-(4)) times the
+        # hypotenuse factor sqrt(X_O^2 + f^2) / f = 1 / cos(phi), which leaves Y_O out; the depth
+        # itself is rho cos(phi), and the centre is the ray's point at that depth.
+        mid = np.array([[0.5 * (u_left + u_right), 0.5 * (float(det.left[1]) + float(det.right[1]))]])
+        ray = np.asarray(unproject(model.camera, mid)[0])[0]
+        depth = float(out.rho_m) * float(np.cos(out.phi_rad))
+        x, y, z = (float(v) for v in depth * ray / ray[2])
+        y = -y
+    return dict(x_m=x, y_m=-y, z_m=z, distance_m=float(np.linalg.norm([x, y, z])), roll_rad=float(out.roll_rad),
                 pitch_rad=float(out.pitch_rad), residual_px=np.nan)
 
 
@@ -216,4 +309,4 @@ def ring_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     """Pose row fields for one detection with the configured method."""
     if settings.method == "conic":
         return conic_pose(det, settings, model)
-    return papers_pose(det, model, dot_radius=settings.dot_radius)
+    return papers_pose(det, model, dot_radius=settings.dot_radius, bearing=settings.papers_bearing)

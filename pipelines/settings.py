@@ -61,10 +61,26 @@ class RingSettings:
     """Papers' method: move the extreme pixels X_L, X_R inwards by the LED dot's image radius measured
     at each end of the band (``ring_pose.tip_dot_radius``) before eq. (1)-(7); the extreme pixels of a
     nearly edge-on ring lie a dot radius beyond its LED circle (range 10-15 % short without it)."""
+    motion_compensation: bool = True
+    """Both methods: key points and conic from the ring's events moved to the window's mid time along its
+    image velocity (burst centroids over the window, ``pipelines.ring_motion``), not from the union of its
+    positions over the window (~20 px wider along the motion at 3.8 m and 1.5 m/s)."""
+    min_compensated_edges: float = 1.0
+    """A pixel of the motion-compensated ring image needs at least this many moved events per blink edge
+    of the window (2 f x window edges; a pixel the ring covers fires at each), events per edge."""
+    papers_bearing: bool = True
+    """Papers' method: the ring centre on the camera model's ray through the key points' mid-point
+    (X_O, Y_O) at the eq. (7) range, instead of eq. (5), (6), (8) (whose y = rho sin(phi) sin(theta)
+    vanishes on the image's vertical centre line)."""
+    conic_scale: Literal["tips", "plane"] = "tips"
+    """Conic method's scale: ``tips``, the dot-corrected X_L, X_R rays cut by the ring plane (the
+    diameter across the line of sight); ``plane``, the circle fitted to all ring rays cut by the plane
+    (ill-conditioned for a ring seen nearly edge-on: its normal comes from a minor axis of a few px)."""
     max_size_disagreement: float = 0.35
-    """Conic method: no pose when its range differs from the papers' key-point range (eq. (7), extreme
-    pixels, known diameter) by more than this fraction (0 disables): the plane cut of a far, edge-on
-    ring is ill-conditioned, the extreme pixels are not, 1."""
+    """Conic method: no pose when the two scales disagree by more than this fraction (0 disables):
+    with ``conic_scale: tips`` the circle of all rays on the plane against the tips' diameter (a wrong
+    normal); with ``plane`` its range against the papers' eq. (7) range from the dot-corrected key
+    points, 1."""
     max_pixels: int = 65_536
     """Active pixels per window (capacity), px."""
     max_components: int = 64

@@ -54,11 +54,12 @@ def test_conic_pose_recovers_centre_and_attitude(rng, kind, trial):
     det = _det(_ring_pixels(camera, centre, normal))
     # The two-fold solution: with the true normal as prior the exact pose comes back (to 1e-4 of the
     # range: grazing views give thin ellipses whose conic is ill-conditioned) ...
-    # (The cross-check against the extreme pixels' range is off: these detections carry no key points.)
-    row = conic_pose(det, RingSettings(prior_normal_cam=tuple(normal), max_size_disagreement=0.0), model)
+    # (The plane's own scale and no cross-check: these detections carry no key points.)
+    row = conic_pose(det, RingSettings(prior_normal_cam=tuple(normal), max_size_disagreement=0.0,
+                                       conic_scale="plane"), model)
     np.testing.assert_allclose([row["x_m"], row["y_m"], row["z_m"]], centre, atol=1e-4 * centre[2])
     # ... and the default level prior picks one of the two, whose centres differ by millimetres here.
-    other = conic_pose(det, RingSettings(max_size_disagreement=0.0), model)
+    other = conic_pose(det, RingSettings(max_size_disagreement=0.0, conic_scale="plane"), model)
     assert np.linalg.norm(np.array([other["x_m"], other["y_m"], other["z_m"]]) - centre) < 0.01 * centre[2]
     roll, pitch = roll_pitch(normal)
     assert abs(row["roll_rad"] - roll) < 1e-4 and abs(row["pitch_rad"] - pitch) < 1e-4
