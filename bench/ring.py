@@ -4,8 +4,8 @@ Simulates short ``ring`` flights (the preset's distractors: 100/120 Hz mains lam
 beacon, a 33 Hz strobe crossing the view, 96 discrete ring LEDs or ``--leds``) at several ranges,
 then runs on every window the detector of the base commit c0ff1eb (``detect_ring``, read with
 ``git show`` into a temporary module: the anchor, measured in the same run), "previous": today's
-with ``dot_radius`` off (the key points uncorrected for the LED dots' image radius, as at ec81387),
-and today's, each
+without motion compensation, the papers' centre on the camera ray and the conic's scale from the
+tips (``PREVIOUS``), and today's, each
 followed by both pose methods (the papers' extreme points, the exact conic). Per detector and
 method it prints, over the windows with the ring in view (visibility.csv at the window centre):
 - pose %: windows that gave a pose;
@@ -17,7 +17,7 @@ method it prints, over the windows with the ring in view (visibility.csv at the 
   windows (the first pass compiled their layouts).
 No temporal gate is applied: these are the per-window results.
 
-Usage: python bench/ring.py [--duration S] [--ranges 3,5,12,24] [--data DIR] [--leds N]
+Usage: python bench/ring.py [--duration S] [--ranges 3,5,12,24] [--data DIR] [--leds N] [--seed N]
 """
 
 from __future__ import annotations
@@ -45,6 +45,9 @@ from evproc.sim.scenes import make_scene, ring_leds_marker
 from evproc.store import open_store
 
 BASE_COMMIT = "c0ff1eb"
+PREVIOUS = {"motion_compensation": False, "papers_bearing": False, "conic_scale": "plane"}
+"""Today's settings without the corrections of 2026-12-17 evening (the ring image of the band-passed
+pixels over the whole window, the papers' eq. (8) direction, the conic's plane-cut scale)."""
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -158,6 +161,7 @@ def main() -> None:
     ap.add_argument("--ranges", default="3,5,12,24", help="path-centre ranges, m (comma-separated)")
     ap.add_argument("--data", type=Path, default=None, help="keep the simulations here (default: a temp dir)")
     ap.add_argument("--leds", type=int, default=96, help="LEDs in the ring (24-32: separate dots at range)")
+    ap.add_argument("--seed", type=int, default=7, help="simulation seed (7: the scenes the settings were chosen on)")
     args = ap.parse_args()
     ranges = [float(r) for r in args.ranges.split(",")]
     with tempfile.TemporaryDirectory() as tmp:
@@ -166,11 +170,12 @@ def main() -> None:
         # The base commit's detector with its own defaults (its median filter was on: 3 px).
         # The base detector runs today's ring_pose with the range cross-check and the dot radius correction off.
         detectors = {"base": (old_ring_module(Path(tmp)), {"median_px": 3, "max_size_disagreement": 0.0,
-                                                            "dot_radius": False}),
-                     "previous": (new_ring, {"dot_radius": False}),
+                                                            "dot_radius": False, "papers_bearing": False,
+                                                            "conic_scale": "plane"}),
+                     "previous": (new_ring, PREVIOUS),
                      "new": (new_ring, {})}
         t0 = time.perf_counter()
-        sims = [scene_dir(data, r, args.duration, args.leds) for r in ranges]
+        sims = [scene_dir(data, r, args.duration, args.leds, args.seed) for r in ranges]
         print(f"simulated {len(sims)} ring flights of {args.duration:g} s in {time.perf_counter() - t0:.1f} s")
         scenes = [run_scene(sim, detectors, timed=i == len(sims) // 2) for i, sim in enumerate(sims)]
     print(f"{'detector':8} {'method':7} {'pose %':>7} {'wrong':>6} {'axis err 2-6 m %':>17} "

@@ -6,8 +6,9 @@ read from ``--data``), it prints one line:
 - range, speed (m/s) and the ring centre's image motion over the window (px) against the ring's
   true image diameter at the window's mid-time (px);
 - for both pose methods, the error along the line of sight and across it, % of range;
-- the horizontal extent X_R - X_L of the detected ring pixels and of the mid-line ellipse fitted by
-  the conic method, against the true projected ring at mid-time (px).
+- the horizontal extent X_R - X_L of the detected ring pixels (motion-compensated unless
+  ``--no-motion``), of the dot-corrected key points and of the mid-line ellipse fitted by the conic
+  method, against the true projected ring at mid-time (px).
 Then the medians per range. Usage: python bench/ring_error.py [--ranges 3,5,12,24] [--data DIR]
 """
 
@@ -25,7 +26,7 @@ from evproc.calib import load_camchain
 from evproc.gt.geodesy import load_camera_pose
 from evproc.kernels.camera import project
 from evproc.pipelines import ring as ring_pipe
-from evproc.pipelines.ring_pose import band_midline, ellipse_conic, ring_pose, tip_dot_radius
+from evproc.pipelines.ring_pose import band_midline, corrected_tips, ellipse_conic, ring_pose
 from evproc.pipelines.settings import RingSettings
 from evproc.pipelines.windows import iter_window_events
 from evproc.sim.marker import load_marker
@@ -75,7 +76,8 @@ def run(sim: Path, settings: RingSettings) -> list[dict]:
         row = dict(range_m=float(np.linalg.norm(p)), speed=float(np.linalg.norm(p1 - p0) / (window_us * 1e-6)),
                    motion_px=float(np.linalg.norm(c01[1] - c01[0])), true_dx=extent_x(q_true),
                    pix_dx=float(det.right[0] - det.left[0]))
-        row["dot_dx"] = row["pix_dx"] + 1.0 - tip_dot_radius(det.pixels_xy, "left") - tip_dot_radius(det.pixels_xy, "right")
+        u_left, u_right = corrected_tips(det)
+        row["dot_dx"] = u_right - u_left
         q_mid = ellipse_conic(band_midline(det.pixels_xy, settings.midline_angles))
         row["mid_dx"] = extent_x(q_mid) if q_mid is not None else np.nan
         los = p / np.linalg.norm(p)
@@ -99,6 +101,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="simulations folder (default: a temp dir)")
     ap.add_argument("--quiet", action="store_true", help="medians only")
     ap.add_argument("--no-dot-radius", action="store_true", help="without the LED dot radius correction")
+    ap.add_argument("--no-motion", action="store_true", help="without motion compensation")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data or Path(tmp)
@@ -106,7 +109,8 @@ def main() -> None:
                 "conic_along", "conic_across")
         print(" ".join(f"{k:>13}" for k in keys))
         for r in (float(v) for v in args.ranges.split(",")):
-            rows = run(scene_dir(data, r, args.duration), RingSettings(dot_radius=not args.no_dot_radius))
+            rows = run(scene_dir(data, r, args.duration), RingSettings(dot_radius=not args.no_dot_radius,
+                                                                        motion_compensation=not args.no_motion))
             if not args.quiet:
                 for row in rows:
                     print(" ".join(f"{row[k]:13.2f}" for k in keys))

@@ -11,7 +11,9 @@ Per window of ``window_frames`` binary event frames of ``frame_us`` (papers: 20 
    that measures none, e.g. a ring passing over a beacon, again from its pixels at the ring's
    rate: ``remeasure_mixed``), grouping of dots, ring shape; the valid one with most events is
    the ring (the papers took the largest component); its band-passed pixels are the ring pixels;
-4. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
+4. motion compensation (``evproc.pipelines.ring_motion``): the ring's events moved along its image
+   velocity (burst centroids) to the window's mid time give the ring's pixels and their counts;
+5. key points X_L, X_R, Y_T, Y_B (extreme ring pixels) -> position by the papers' eq. (1)-(8) and
    roll/pitch by eq. (9)-(15) (``method: papers``), or an ellipse fitted to the ring pixels ->
    exact circle pose from the conic with the known diameter (``method: conic``), the two-fold
    ambiguity resolved by the normal closest to ``prior_normal_cam``;

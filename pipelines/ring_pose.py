@@ -258,9 +258,10 @@ def tip_dot_radius(xy: np.ndarray, side: str, tip_radius_px: float = 0.0) -> flo
 def tip_radius(det) -> float:
     """Radius of curvature (px) of the ring's LED curve at its left/right tips: of the ellipse through
     the band's ridge (``band_ridge``, counts per pixel) where the detection has them, else 0."""
-    if det.pixel_events is None or det.pixels_xy.shape[0] < 5:
+    events = getattr(det, "pixel_events", None)
+    if events is None or det.pixels_xy.shape[0] < 5:
         return 0.0
-    q = ellipse_conic(band_ridge(det.pixels_xy, det.pixel_events, 64))
+    q = ellipse_conic(band_ridge(det.pixels_xy, events, 64))
     return tip_curvature_radius(q) if q is not None else 0.0
 
 
