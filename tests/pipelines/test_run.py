@@ -115,17 +115,17 @@ def test_ring_tracks_ground_truth(ring_sim, tmp_path, method):
     rel = np.linalg.norm(est - truth, axis=1) / np.linalg.norm(truth, axis=1)
     assert res.n_windows == 12 and len(t_us) >= 10 and set(poses["leds_used"]) == {"ring"}
     if method == "conic":
-        assert np.median(rel) < 0.1  # measured ~7 %: the algebraic fit shortens the thick ring image
+        assert np.median(rel) < 0.02  # measured 1.3 % (2.8 % without the moved image and the tips scale)
         gt = np.loadtxt(ring_sim / "gt_camera.tum")
         q = np.stack([np.interp(t_us * 1e-6, gt[:, 0], gt[:, k]) for k in range(4, 8)], axis=1)
         normals = Rotation.from_quat(q).apply([0.0, 0.0, 1.0])
         rp = np.array([roll_pitch(n) for n in normals])
-        assert np.median(np.abs(np.array(poses["roll_rad"]) - rp[:, 0])) < 0.05  # measured ~0.01 rad
-        assert np.median(np.abs(np.array(poses["pitch_rad"]) - rp[:, 1])) < 0.1  # measured ~0.07 rad
+        assert np.median(np.abs(np.array(poses["roll_rad"]) - rp[:, 0])) < 0.05  # measured 0.028 rad
+        assert np.median(np.abs(np.array(poses["pitch_rad"]) - rp[:, 1])) < 0.1  # measured 0.032 rad
     else:
-        # The papers' eq. (8) drops the vertical offset when X_O ~ 0; its range is still within ~15 %.
-        assert np.median(np.abs(np.array(poses["distance_m"]) - np.linalg.norm(truth, axis=1))
-                         / np.linalg.norm(truth, axis=1)) < 0.15
+        # The centre on the camera ray through (X_O, Y_O) (eq. (8) dropped the vertical offset when
+        # X_O ~ 0): measured 1.8 % of the range.
+        assert np.median(rel) < 0.05
 
 
 def test_cli_run_flags_and_one_line_errors(uvdar, tmp_path, capsys):
