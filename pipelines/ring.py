@@ -93,8 +93,8 @@ def validate(settings: RingSettings, model: RingModel) -> None:
         raise PipelineError(f"ring.prior_normal_cam must be a non-zero 3-vector, got {s.prior_normal_cam!r}")
     if s.method not in ("conic", "papers"):
         raise PipelineError(f"ring.method must be 'conic' or 'papers', got {s.method!r}")
-    if s.conic_scale not in ("tips", "plane"):
-        raise PipelineError(f"ring.conic_scale must be 'tips' or 'plane', got {s.conic_scale!r}")
+    if s.conic_scale not in ("auto", "tips", "plane"):
+        raise PipelineError(f"ring.conic_scale must be 'auto', 'tips' or 'plane', got {s.conic_scale!r}")
     if not s.min_compensated_edges > 0:
         raise PipelineError(f"ring.min_compensated_edges must be > 0, got {s.min_compensated_edges}")
     if not 0 < s.freq_tolerance < 0.5 or s.min_periods < 1 or s.min_burst_events < 1 or s.burst_us <= 0:
@@ -135,6 +135,9 @@ class RingDetection:
     velocity_px_s: np.ndarray | None = None
     """(2,) image velocity of the ring in the window (``motion_compensation``; then ``pixels_xy`` and the
     key points are those of its events moved to the window's mid time), px/s; None without."""
+    band_pixels_xy: np.ndarray | None = None
+    """(m, 2) the band-passed ring pixels before motion compensation (``motion_compensation``), px;
+    None: ``pixels_xy`` are those."""
 
 
 @dataclass(frozen=True)
@@ -281,6 +284,7 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
             return WindowRing(None, cands)
     mine = np.isin(pix_comp, ring.members)
     xy, weights = xy_all[mine], pix_w[mine]
+    band_xy = xy
     velocity = None
     if s.motion_compensation:
         moved = compensate_ring(ev, t0_us, window_us, comp_map, vetoed, ring, s, model)
@@ -294,7 +298,8 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
     bottom = xy[np.lexsort((x, -y))[0]]
     det = RingDetection(xy, left, right, top, bottom, np.average(xy, axis=0, weights=weights), ring.area_px,
                         int(weights.sum()), ring.freq_hz, pixel_events=weights,
-                        velocity_px_s=None if velocity is None else 1e6 * velocity)
+                        velocity_px_s=None if velocity is None else 1e6 * velocity,
+                        band_pixels_xy=None if velocity is None else band_xy)
     return WindowRing(det, cands, best)
 
 

@@ -157,9 +157,36 @@ def roll_pitch(normal_cam: np.ndarray) -> tuple[float, float]:
     return float(np.arctan2(up[0], -up[1])), float(np.arctan2(-up[2], -up[1]))
 
 
+def walk_supported(det) -> bool:
+    """Whether the tip walk measures the LED dot (``tip_dot_radius``): the dot radius it leaves after
+    taking off 2 rho is at least the ring's own tip radius of curvature rho (``tip_radius``).
+
+    Where rho exceeds it (a ring seen 35-40 deg from its plane at 5 m: rho ~7 px, the walk's crossing
+    15.5 px, r 1.5-1.9 px left against a ~4-5 px dot), the crossing is the ring's curvature, not the
+    dot, and r + 2 rho under-counts it; the ring then shows its hole and its plane cut is well posed."""
+    rho = tip_radius(det)
+    r = 0.5 * (tip_dot_radius(det.pixels_xy, "left", rho) + tip_dot_radius(det.pixels_xy, "right", rho))
+    return not rho > r
+
+
+def conic_scale_for(det, settings: RingSettings) -> tuple[str, np.ndarray]:
+    """The conic's scale for this window ("tips" or "plane") and the ring pixels to fit.
+
+    ``conic_scale: auto``: the tips where the walk measures the dot (``walk_supported``), else the plane
+    cut of the band-passed pixels before motion compensation (the band of all frames, whose ellipse
+    the moved image's per-edge pixels thicken at its rim)."""
+    if settings.conic_scale != "auto":
+        return settings.conic_scale, det.pixels_xy
+    if not settings.dot_radius or walk_supported(det):
+        return "tips", det.pixels_xy
+    band = getattr(det, "band_pixels_xy", None)
+    return "plane", det.pixels_xy if band is None else band
+
+
 def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     """Ring centre (camera frame), distance, roll/pitch and residual by the exact conic method."""
-    bearings, ok = unproject(model.camera, det.pixels_xy)
+    scale, pixels = conic_scale_for(det, settings)
+    bearings, ok = unproject(model.camera, pixels)
     b = np.asarray(bearings)[np.asarray(ok)]
     if b.shape[0] < 5 or np.any(b[:, 2] <= 1e-6):
         return None
@@ -175,7 +202,7 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     centre, radius, resid = circle_in_plane(b, n)
     if not radius > 0:
         return None
-    if settings.conic_scale == "tips":
+    if scale == "tips":
         # The plane cut of a ring seen nearly edge-on is ill-conditioned (its minor axis, a few px,
         # is below the dots' blur, so the normal is off and the rays' circle 10-25 % too small or
         # large); its tips are not: the rays through the dot-corrected X_L, X_R (``corrected_tips``)
@@ -198,7 +225,7 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     # With the plane's own scale: the extreme pixels' range (the papers' eq. (1)-(7), dot-corrected)
     # does not depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is
     # not reported (the 24 m scene's first window: a far ring's mis-fitted ellipse, range 1.4x).
-    if settings.conic_scale == "plane" and settings.max_size_disagreement > 0:
+    if scale == "plane" and settings.max_size_disagreement > 0:
         key_range = papers_pose(det, model, dot_radius=settings.dot_radius)["distance_m"]
         if abs(float(np.linalg.norm(c)) / key_range - 1.0) > settings.max_size_disagreement:
             return None

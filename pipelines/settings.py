@@ -72,10 +72,13 @@ class RingSettings:
     """Papers' method: the ring centre on the camera model's ray through the key points' mid-point
     (X_O, Y_O) at the eq. (7) range, instead of eq. (5), (6), (8) (whose y = rho sin(phi) sin(theta)
     vanishes on the image's vertical centre line)."""
-    conic_scale: Literal["tips", "plane"] = "tips"
+    conic_scale: Literal["auto", "tips", "plane"] = "auto"
     """Conic method's scale: ``tips``, the dot-corrected X_L, X_R rays cut by the ring plane (the
     diameter across the line of sight); ``plane``, the circle fitted to all ring rays cut by the plane
-    (ill-conditioned for a ring seen nearly edge-on: its normal comes from a minor axis of a few px)."""
+    (ill-conditioned for a ring seen nearly edge-on: its normal comes from a minor axis of a few px);
+    ``auto``, per window: ``tips`` unless the ring's own tip radius of curvature exceeds the dot radius
+    the tip walk leaves (the ring shows its hole, the walk no longer measures the dot), then ``plane``
+    on the band-passed pixels before motion compensation."""
     max_size_disagreement: float = 0.35
     """Conic method: no pose when the two scales disagree by more than this fraction (0 disables):
     with ``conic_scale: tips`` the circle of all rays on the plane against the tips' diameter (a wrong

@@ -13,7 +13,8 @@ from evproc.kernels.camera import Camera, project
 from evproc.pipelines import ring as ring_pipe
 from evproc.pipelines.ring import RingDetection, RingModel
 from evproc.pipelines.ring_motion import burst_velocity, compensated_image
-from evproc.pipelines.ring_pose import conic_pose, papers_pose, ring_pose, tip_dot_radius, tip_radius
+from evproc.pipelines.ring_pose import (conic_pose, conic_scale_for, papers_pose, ring_pose, tip_dot_radius,
+                                        tip_radius)
 from evproc.pipelines.settings import RingSettings
 
 from simdata import gt_positions, simulated
@@ -133,6 +134,28 @@ def test_conic_scale_from_the_tips_on_a_nearly_edge_on_band():
     assert abs(rel(plane)) > 0.05
 
 
+def test_conic_scale_auto_takes_the_plane_where_the_ring_shows_its_hole():
+    """A ring 38 deg from its plane at 5 m (dots of 4.5 px): its own tip radius of curvature (~10 px)
+    exceeds the dot, the tip walk leaves r ~ 0 and the tips' scale is ~10 % short; ``auto`` sees
+    rho > r and takes the plane cut (within 2 %). 3 deg from edge-on it keeps the tips."""
+    model = _model()
+    rel = lambda row, c: row["distance_m"] / np.linalg.norm(c) - 1.0  # noqa: E731
+    centre = np.array([0.3, 0.5, 5.0])
+    el = np.radians(38.0)
+    xy, counts, _ = _dotted_band(centre, el, 4.5)
+    det = _det(xy, counts)
+    base = RingSettings(prior_normal_cam=(0.0, -np.cos(el), np.sin(el)), max_size_disagreement=0.0)
+    assert tip_radius(det) > max(tip_dot_radius(xy, side, tip_radius(det)) for side in ("left", "right"))
+    assert abs(rel(conic_pose(det, replace(base, conic_scale="tips"), model), centre)) > 0.05
+    assert abs(rel(conic_pose(det, base, model), centre)) < 0.02
+    # The plane cut uses the band-passed pixels before motion compensation where the detection has them.
+    assert conic_scale_for(replace(det, band_pixels_xy=xy[::2]), base)[1].shape[0] == xy[::2].shape[0]
+    centre = np.array([0.3, 0.0, 4.0])
+    xy, counts, _ = _dotted_band(centre, np.radians(3.0), 4.0)
+    edge_on = RingSettings(prior_normal_cam=(0.0, -1.0, 0.0), max_size_disagreement=0.0)
+    assert conic_scale_for(_det(xy, counts), edge_on)[0] == "tips"
+
+
 def test_motion_compensation_on_a_simulated_near_window(tmp_path):
     """At 3 m the ring's image moves ~15 px in a window (seed 7, window 2): from the moved image both
     methods' range is within 2.5 % of the truth, from the union of the window's positions 6-10 % short."""
@@ -149,6 +172,8 @@ def test_motion_compensation_on_a_simulated_near_window(tmp_path):
     union = ring_pipe.find_ring(w, t0, replace(settings, motion_compensation=False), model).ring
     assert moved.velocity_px_s is not None and np.linalg.norm(moved.velocity_px_s) > 100
     assert union.velocity_px_s is None
+    assert moved.band_pixels_xy is not None and union.band_pixels_xy is None
+    np.testing.assert_array_equal(np.sort(moved.band_pixels_xy, axis=0), np.sort(union.pixels_xy, axis=0))
     for method in ("papers", "conic"):
         s = replace(settings, method=method)
         assert abs(ring_pose(moved, s, model)["distance_m"] / truth - 1.0) < 0.025, method
