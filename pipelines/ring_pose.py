@@ -48,6 +48,33 @@ def ellipse_conic(points: np.ndarray) -> np.ndarray | None:
     return q / np.linalg.norm(q)
 
 
+def _unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centre and (2, 2) map of a first ellipse fit to (n, 2) points: ``(d - centre) @ to_unit``
+    lies on the unit circle for d on the fitted ellipse; None without a fit (or not an ellipse)."""
+    q = ellipse_conic(points)
+    if q is None:
+        return None
+    a = q[:2, :2]
+    centre = np.linalg.solve(a, -q[:2, 2])
+    w, v = np.linalg.eigh(a / (centre @ a @ centre - q[2, 2]))
+    if not np.all(w > 0):
+        return None
+    return centre, v * np.sqrt(w)
+
+
+def _sectors(points: np.ndarray, centre: np.ndarray, to_unit: np.ndarray, n_angles: int):
+    """Each point's angular sector (of ``n_angles``) and radius in the unit-circle frame."""
+    u = (points - centre) @ to_unit
+    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + np.pi) / (2 * np.pi) * n_angles).astype(np.int64) % n_angles
+    return sector, np.hypot(u[:, 0], u[:, 1])
+
+
+def _back(seen: np.ndarray, radius: np.ndarray, centre: np.ndarray, to_unit: np.ndarray, n_angles: int):
+    """(K, 2) image points of the ``seen`` sectors' centre angles at ``radius`` in the unit-circle frame."""
+    angle = (np.flatnonzero(seen) + 0.5) * (2 * np.pi / n_angles) - np.pi
+    return np.stack([np.cos(angle) * radius, np.sin(angle) * radius], axis=1) @ np.linalg.inv(to_unit) + centre
+
+
 def band_midline(points: np.ndarray, n_angles: int) -> np.ndarray:
     """(K, 2) mid-line of a thick elliptical band of (n, 2) points, K <= n_angles.
 
@@ -57,25 +84,16 @@ def band_midline(points: np.ndarray, n_angles: int) -> np.ndarray:
     map the sectors' mid radii back: the points of the band's centre line. Empty sectors are
     skipped; without a first fit the points are returned unchanged.
     """
-    q = ellipse_conic(points)
-    if q is None:
+    frame = _unit_frame(points)
+    if frame is None:
         return points
-    a = q[:2, :2]
-    centre = np.linalg.solve(a, -q[:2, 2])
-    w, v = np.linalg.eigh(a / (centre @ a @ centre - q[2, 2]))
-    if not np.all(w > 0):
-        return points
-    to_unit = v * np.sqrt(w)  # (d @ to_unit) lies on the unit circle for d on the fitted ellipse
-    u = (points - centre) @ to_unit
-    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + np.pi) / (2 * np.pi) * n_angles).astype(np.int64) % n_angles
-    r = np.hypot(u[:, 0], u[:, 1])
+    centre, to_unit = frame
+    sector, r = _sectors(points, centre, to_unit, n_angles)
     lo, hi = np.full(n_angles, np.inf), np.full(n_angles, -np.inf)
     np.minimum.at(lo, sector, r)
     np.maximum.at(hi, sector, r)
     seen = np.isfinite(lo)
-    angle = (np.flatnonzero(seen) + 0.5) * (2 * np.pi / n_angles) - np.pi
-    mid = 0.5 * (lo[seen] + hi[seen])
-    return np.stack([np.cos(angle) * mid, np.sin(angle) * mid], axis=1) @ np.linalg.inv(to_unit) + centre
+    return _back(seen, 0.5 * (lo[seen] + hi[seen]), centre, to_unit, n_angles)
 
 
 def band_ridge(points: np.ndarray, weights: np.ndarray, n_angles: int) -> np.ndarray:
@@ -88,24 +106,15 @@ def band_ridge(points: np.ndarray, weights: np.ndarray, n_angles: int) -> np.nda
     unit circle; in each of ``n_angles`` sectors the radius is the mean weighted by the squared
     counts (the bright core dominates the faint rim of stray events); sectors are mapped back.
     """
-    q = ellipse_conic(points)
-    if q is None:
+    frame = _unit_frame(points)
+    if frame is None:
         return points
-    a = q[:2, :2]
-    centre = np.linalg.solve(a, -q[:2, 2])
-    w, v = np.linalg.eigh(a / (centre @ a @ centre - q[2, 2]))
-    if not np.all(w > 0):
-        return points
-    to_unit = v * np.sqrt(w)
-    u = (points - centre) @ to_unit
-    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + np.pi) / (2 * np.pi) * n_angles).astype(np.int64) % n_angles
-    r = np.hypot(u[:, 0], u[:, 1])
+    centre, to_unit = frame
+    sector, r = _sectors(points, centre, to_unit, n_angles)
     ww = np.asarray(weights, np.float64) ** 2
     sw = np.bincount(sector, ww, n_angles)
     seen = sw > 0
-    angle = (np.flatnonzero(seen) + 0.5) * (2 * np.pi / n_angles) - np.pi
-    mid = np.bincount(sector, ww * r, n_angles)[seen] / sw[seen]
-    return np.stack([np.cos(angle) * mid, np.sin(angle) * mid], axis=1) @ np.linalg.inv(to_unit) + centre
+    return _back(seen, np.bincount(sector, ww * r, n_angles)[seen] / sw[seen], centre, to_unit, n_angles)
 
 
 def tip_curvature_radius(q: np.ndarray) -> float:
