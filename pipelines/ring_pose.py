@@ -48,17 +48,25 @@ def ellipse_conic(points: np.ndarray) -> np.ndarray | None:
     return q / np.linalg.norm(q)
 
 
-def _unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Centre and (2, 2) map of a first ellipse fit to (n, 2) points: ``(d - centre) @ to_unit``
-    lies on the unit circle for d on the fitted ellipse; None without a fit (or not an ellipse)."""
-    q = ellipse_conic(points)
-    if q is None:
-        return None
+def _ellipse_axes(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(centre (2,), w (2,) ascending 1 / semi-axis^2, v (2, 2) axis directions in columns) of the
+    conic x^T q x = 0 (pixels); None where it is not an ellipse."""
     a = q[:2, :2]
     centre = np.linalg.solve(a, -q[:2, 2])
     w, v = np.linalg.eigh(a / (centre @ a @ centre - q[2, 2]))
     if not np.all(w > 0):
         return None
+    return centre, w, v
+
+
+def _unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centre and (2, 2) map of a first ellipse fit to (n, 2) points: ``(d - centre) @ to_unit``
+    lies on the unit circle for d on the fitted ellipse; None without a fit (or not an ellipse)."""
+    q = ellipse_conic(points)
+    axes = None if q is None else _ellipse_axes(q)
+    if axes is None:
+        return None
+    centre, w, v = axes
     return centre, v * np.sqrt(w)
 
 
@@ -122,11 +130,10 @@ def tip_curvature_radius(q: np.ndarray) -> float:
 
     With semi-axes A >= B and the major axis at angle t to the image x axis, at the point whose
     normal is the x axis: rho = A^2 B^2 / (A^2 cos^2 t + B^2 sin^2 t)^(3/2) (B^2 / A unrotated)."""
-    a = q[:2, :2]
-    c = np.linalg.solve(a, -q[:2, 2])
-    w, v = np.linalg.eigh(a / (c @ a @ c - q[2, 2]))
-    if not np.all(w > 0):
+    axes = _ellipse_axes(q)
+    if axes is None:
         return 0.0
+    _, w, v = axes
     big, small = 1.0 / np.sqrt(w[0]), 1.0 / np.sqrt(w[1])
     cos_t, sin_t = v[0, 0], v[1, 0]
     return float(big**2 * small**2 / (big**2 * cos_t**2 + small**2 * sin_t**2) ** 1.5)
@@ -166,19 +173,28 @@ def roll_pitch(normal_cam: np.ndarray) -> tuple[float, float]:
     return float(np.arctan2(up[0], -up[1])), float(np.arctan2(-up[2], -up[1]))
 
 
-def walk_supported(det) -> bool:
+def tip_walk(det) -> tuple[float, float, float]:
+    """(rho, r_left, r_right): the ring's tip radius of curvature (``tip_radius``) and the dot radius
+    the tip walk leaves at each end (``tip_dot_radius``). A window's steps that need them (the
+    conic's scale, the corrected tips of either method) take them from one call."""
+    rho = tip_radius(det)
+    return rho, tip_dot_radius(det.pixels_xy, "left", rho), tip_dot_radius(det.pixels_xy, "right", rho)
+
+
+def walk_supported(det, walk: tuple[float, float, float] | None = None) -> bool:
     """Whether the tip walk measures the LED dot (``tip_dot_radius``): the dot radius it leaves after
-    taking off 2 rho is at least the ring's own tip radius of curvature rho (``tip_radius``).
+    taking off 2 rho is at least the ring's own tip radius of curvature rho (``tip_radius``);
+    ``walk``: :func:`tip_walk` of ``det`` where already computed.
 
     Where rho exceeds it (a ring seen 35-40 deg from its plane at 5 m: rho ~7 px, the walk's crossing
     15.5 px, r 1.5-1.9 px left against a ~4-5 px dot), the crossing is the ring's curvature, not the
     dot, and r + 2 rho under-counts it; the ring then shows its hole and its plane cut is well posed."""
-    rho = tip_radius(det)
-    r = 0.5 * (tip_dot_radius(det.pixels_xy, "left", rho) + tip_dot_radius(det.pixels_xy, "right", rho))
-    return not rho > r
+    rho, r_left, r_right = tip_walk(det) if walk is None else walk
+    return not rho > 0.5 * (r_left + r_right)
 
 
-def conic_scale_for(det, settings: RingSettings) -> tuple[str, np.ndarray]:
+def conic_scale_for(det, settings: RingSettings, walk: tuple[float, float, float] | None = None
+                    ) -> tuple[str, np.ndarray]:
     """The conic's scale for this window ("tips" or "plane") and the ring pixels to fit.
 
     ``conic_scale: auto``: the tips where the walk measures the dot (``walk_supported``), else the plane
@@ -186,7 +202,7 @@ def conic_scale_for(det, settings: RingSettings) -> tuple[str, np.ndarray]:
     the moved image's per-edge pixels thicken at its rim)."""
     if settings.conic_scale != "auto":
         return settings.conic_scale, det.pixels_xy
-    if not settings.dot_radius or walk_supported(det):
+    if not settings.dot_radius or walk_supported(det, walk):
         return "tips", det.pixels_xy
     band = getattr(det, "band_pixels_xy", None)
     return "plane", det.pixels_xy if band is None else band
@@ -194,7 +210,8 @@ def conic_scale_for(det, settings: RingSettings) -> tuple[str, np.ndarray]:
 
 def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     """Ring centre (camera frame), distance, roll/pitch and residual by the exact conic method."""
-    scale, pixels = conic_scale_for(det, settings)
+    walk = tip_walk(det) if settings.dot_radius else None  # once for the scale and the tips
+    scale, pixels = conic_scale_for(det, settings, walk)
     bearings, ok = unproject(model.camera, pixels)
     b = np.asarray(bearings)[np.asarray(ok)]
     if b.shape[0] < 5 or np.any(b[:, 2] <= 1e-6):
@@ -216,7 +233,8 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
         # is below the dots' blur, so the normal is off and the rays' circle 10-25 % too small or
         # large); its tips are not: the rays through the dot-corrected X_L, X_R (``corrected_tips``)
         # meet the plane at the ends of the diameter across the line of sight.
-        u_left, u_right = corrected_tips(det) if settings.dot_radius else (float(det.left[0]), float(det.right[0]))
+        u_left, u_right = corrected_tips(det, walk) if settings.dot_radius else (float(det.left[0]),
+                                                                                float(det.right[0]))
         tips = np.asarray(unproject(model.camera, np.array([[u_left, det.left[1]], [u_right, det.right[1]]]))[0])
         d = tips @ n
         if np.any(np.abs(d) < 1e-9):
@@ -235,7 +253,7 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     # does not depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is
     # not reported (the 24 m scene's first window: a far ring's mis-fitted ellipse, range 1.4x).
     if scale == "plane" and settings.max_size_disagreement > 0:
-        key_range = papers_pose(det, model, dot_radius=settings.dot_radius)["distance_m"]
+        key_range = papers_pose(det, model, dot_radius=settings.dot_radius, walk=walk)["distance_m"]
         if abs(float(np.linalg.norm(c)) / key_range - 1.0) > settings.max_size_disagreement:
             return None
     # The body origin sits on the ring axis at the marker's offset along the normal.
@@ -301,26 +319,28 @@ def tip_radius(det) -> float:
     return tip_curvature_radius(q) if q is not None else 0.0
 
 
-def corrected_tips(det) -> tuple[float, float]:
-    """X_L, X_R (u, px) of the LED circle's tips: the extreme pixels moved inwards by the dot radius."""
+def corrected_tips(det, walk: tuple[float, float, float] | None = None) -> tuple[float, float]:
+    """X_L, X_R (u, px) of the LED circle's tips: the extreme pixels moved inwards by the dot radius
+    (``walk``: :func:`tip_walk` of ``det`` where already computed)."""
     # Eq. (1)-(7) take X_L, X_R on the ring's centre line (the LED centres); the extreme pixels
     # lie one dot image radius beyond it (plus the half pixel of the pixel's own extent).
-    rho = tip_radius(det)
-    u_left = float(det.left[0]) + tip_dot_radius(det.pixels_xy, "left", rho) - 0.5
-    u_right = float(det.right[0]) - tip_dot_radius(det.pixels_xy, "right", rho) + 0.5
+    _, r_left, r_right = tip_walk(det) if walk is None else walk
+    u_left = float(det.left[0]) + r_left - 0.5
+    u_right = float(det.right[0]) - r_right + 0.5
     if not u_right > u_left:
         return float(det.left[0]), float(det.right[0])
     return u_left, u_right
 
 
-def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True) -> dict[str, float]:
+def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True,
+                walk: tuple[float, float, float] | None = None) -> dict[str, float]:
     """ring-marker-localization-and-attitude.txt eq. (1)-(15) (``evproc.kernels.ring_papers``).
 
     Key points are the extreme ring pixels; the papers' (x, y, z) of eq. (8) has y up and is
     returned in the camera frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
     """
     fov_h, fov_v = field_of_view(model.camera)
-    u_left, u_right = corrected_tips(det) if dot_radius else (float(det.left[0]), float(det.right[0]))
+    u_left, u_right = corrected_tips(det, walk) if dot_radius else (float(det.left[0]), float(det.right[0]))
     kp = KeyPoints(u_left=u_left, v_left=det.left[1], u_right=u_right, v_right=det.right[1],
                    v_top=det.top[1], v_bottom=det.bottom[1])
     out = papers_ring_pose(kp, width_px=model.camera.width, height_px=model.camera.height, hfov_rad=fov_h,
