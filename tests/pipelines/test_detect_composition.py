@@ -61,16 +61,23 @@ def windows(request, tmp_path_factory):
     return out, jnp.asarray(model.led_freqs_hz)
 
 
+def _program_and_reference(chunk, led_f, st):
+    """(program's row, reference, n blobs) of one window, its blob count, centroids, areas, events,
+    dominant frequencies and best LEDs asserted identical (coherence and snr left to the caller)."""
+    want = jax.device_get(per_event_detection(jax.tree.map(jnp.asarray, chunk), led_f, st))
+    got = jax.device_get(pipe._detect_batch(jax.tree.map(lambda a: np.asarray(a)[None], chunk), led_f, st=st))
+    n = int(want["n"])
+    assert int(got["n"][0]) == n and n >= 3
+    for name in ("xy", "area_px", "n_events", "freq_hz", "best"):
+        np.testing.assert_array_equal(got[name][0][:n], want[name][:n], err_msg=name)
+    return got, want, n
+
+
 def test_detection_program_matches_per_event_composition(windows):
     wins, led_f = windows
     n_identified = 0
     for chunk, st in wins:
-        want = jax.device_get(per_event_detection(jax.tree.map(jnp.asarray, chunk), led_f, st))
-        got = jax.device_get(pipe._detect_batch(jax.tree.map(lambda a: np.asarray(a)[None], chunk), led_f, st=st))
-        n = int(want["n"])
-        assert int(got["n"][0]) == n and n >= 3
-        for name in ("xy", "area_px", "n_events", "freq_hz", "best"):
-            np.testing.assert_array_equal(got[name][0][:n], want[name][:n], err_msg=name)
+        got, want, n = _program_and_reference(chunk, led_f, st)
         for name in ("coherence", "snr"):
             np.testing.assert_allclose(got[name][0][:n], want[name][:n], rtol=1e-12, atol=0, err_msg=name)
         n_identified += int(np.sum(want["coherence"][:n] >= 0.15))
@@ -115,11 +122,5 @@ def test_detection_program_with_events_past_the_window(windows):
     t = np.asarray(chunk.t_rel).copy()
     real = np.flatnonzero(np.asarray(chunk.valid))
     t[real[-200:]] += st.count.span_us  # a pixel's late events, past the counting's span
-    moved = dataclasses.replace(chunk, t_rel=t)
-    want = jax.device_get(per_event_detection(jax.tree.map(jnp.asarray, moved), led_f, st))
-    got = jax.device_get(pipe._detect_batch(jax.tree.map(lambda a: np.asarray(a)[None], moved), led_f, st=st))
-    n = int(want["n"])
-    assert int(got["n"][0]) == n and n >= 3
-    for name in ("xy", "area_px", "n_events", "freq_hz", "best"):
-        np.testing.assert_array_equal(got[name][0][:n], want[name][:n], err_msg=name)
+    got, want, n = _program_and_reference(dataclasses.replace(chunk, t_rel=t), led_f, st)
     np.testing.assert_array_equal(got["coherence"][0][:n], want["coherence"][:n])
