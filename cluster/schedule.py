@@ -34,7 +34,8 @@ from tqdm import tqdm
 
 from evproc.cluster.partition import Chunk
 from evproc.cluster.workers import (PinCpus, WorkerEnvironment, WorkerSettings, apply_environment, check_start_method,
-                                    compile_stats, dask_config, environment_notes, worker_environment)
+                                    compile_stats, dask_config, environment_notes, restored_environ,
+                                    worker_environment)
 from evproc.errors import ClusterError, EvprocError
 from evproc.fileio import atomic_write_bytes
 
@@ -265,6 +266,14 @@ def _run_in_process(fn: ChunkFn, todo: Sequence[Chunk], chunks_dir: Path, job_ke
 
 def _run_distributed(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, say):
     check_start_method()
+    if s.scheduler is None and s.threads:
+        # The caller's process is the worker: its environment is the run's for the run only.
+        with restored_environ():
+            return _run_on_cluster(fn, todo, chunks_dir, job_key, s, bar, say)
+    return _run_on_cluster(fn, todo, chunks_dir, job_key, s, bar, say)
+
+
+def _run_on_cluster(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, say):
     cluster = None
     if s.scheduler is None:
         n = s.n_workers if s.n_workers is not None else (os.cpu_count() or 1)

@@ -24,12 +24,13 @@ Why each setting (see docs/cluster.md):
   and ``XLA_PYTHON_CLIENT_MEM_FRACTION`` bounds what it may take when several share one GPU.
 - Workers the client did not start (``--scheduler``) get the same settings from the
   :class:`WorkerEnvironment` plugin, at run time: what can still take effect there does (cache,
-  malloc thresholds, XLA flags before JAX's first computation, numba's threads); what needed the
+  malloc thresholds, XLA flags before JAX's first computation); what needed the
   variable before an import is named in one line per worker (:func:`environment_notes`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import logging
@@ -265,9 +266,8 @@ class WorkerEnvironment(WorkerPlugin):
     """The worker environment applied inside workers the client did not start (``--scheduler``).
 
     At setup, on every worker of the cluster (and on workers that join later): JAX's persistent
-    compilation cache and its hit counter, the fixed malloc thresholds (``mallopt``), numba's
-    thread count, and, while the worker has not yet run a JAX computation, the XLA flags and JAX
-    platform. A variable that only a fresh process can honour (a thread limit of a library imported
+    compilation cache and its hit counter, the fixed malloc thresholds (``mallopt``), and, while
+    the worker has not yet run a JAX computation, the XLA flags and JAX platform. A variable that only a fresh process can honour (a thread limit of a library imported
     already, XLA flags after JAX started) gets one line in the worker's log and in
     :func:`environment_notes`, which the client prints.
     """
@@ -303,12 +303,14 @@ def apply_environment(settings: WorkerSettings | None = None) -> list[str]:
         notes.append(f"XLA_FLAGS='{env['XLA_FLAGS']}' was not set when this worker started JAX: it takes effect "
                      f"only in a fresh worker started with the exports of shell_exports()")
     for var, value in env.items():
-        if not (started and var.startswith(("XLA_", "JAX_PLATFORMS"))):
-            os.environ[var] = value
-    if "numba" in sys.modules:
-        import numba
-
-        numba.set_num_threads(min(settings.threads if settings else 1, numba.config.NUMBA_NUM_THREADS))
+        if started and var.startswith(("XLA_", "JAX_PLATFORMS")):
+            continue
+        if var == "NUMBA_NUM_THREADS" and "numba" in sys.modules:
+            # numba read its pool size at import; changing the variable now makes its next
+            # compile raise ("Cannot set NUMBA_NUM_THREADS ... once the threads have been
+            # launched"). evproc runs no parallel numba code, so the pool size is moot here.
+            continue
+        os.environ[var] = value
     import jax
 
     if not started and "JAX_PLATFORMS" in env:
@@ -316,6 +318,25 @@ def apply_environment(settings: WorkerSettings | None = None) -> list[str]:
     enable_jax_cache()
     limit_heap_growth()
     return notes
+
+
+@contextlib.contextmanager
+def restored_environ():
+    """Put this process's environment variables back as they were on exit (a local cluster of
+    threads applies the worker environment to the caller's own process for the run only).
+    ``NUMBA_*`` stays as it is once numba is imported: numba compares it with the pool size it
+    started with on every compile."""
+    saved = dict(os.environ)
+    try:
+        yield
+    finally:
+        keep_numba = "numba" in sys.modules
+        for var in set(os.environ) - set(saved):
+            if not (keep_numba and var.startswith("NUMBA_")):
+                del os.environ[var]
+        for var, value in saved.items():
+            if os.environ.get(var) != value and not (keep_numba and var.startswith("NUMBA_")):
+                os.environ[var] = value
 
 
 def _jax_started() -> bool:

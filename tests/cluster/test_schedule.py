@@ -114,6 +114,39 @@ def test_local_cluster_of_threads_runs_in_this_process(rng, tmp_path):
     assert list(res.compile_stats) == ["worker-0"]
 
 
+THREADS_AFTER_NUMBA = textwrap.dedent("""
+    import functools, os, sys
+    import numba
+    sys.path.insert(0, {testdir!r})
+    import chunkfns
+    from evproc.cluster.partition import PartitionSettings, partition
+    from evproc.cluster.schedule import ScheduleSettings, run_chunks
+    numba.get_num_threads()  # numba's pool started with the machine's default, as a simulator run does
+    before = dict(os.environ)
+    t = chunkfns.synthetic_times(3, 0, 600_000, 20_000)
+    chunks = partition(t_first_us=0, t_last_us=600_000, n_events=len(t), window_us=30_000,
+                       step_us=10_000, settings=PartitionSettings(n_chunks=2))
+    fn = functools.partial(chunkfns.window_counts, t=t, window_us=30_000, step_us=10_000)
+    run_chunks(fn, chunks, out_dir={out!r}, job_key="k",
+               settings=ScheduleSettings(n_workers=2, threads=True, progress=False), log=lambda m: None)
+    changed = sorted(k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k))
+    assert not changed, changed
+    add_one = numba.njit(lambda x: x + 1)  # a fresh compile re-reads NUMBA_* from the environment
+    print(add_one(1))
+""")
+
+
+def test_threads_cluster_leaves_the_callers_environment_and_numba_working(tmp_path):
+    """A local cluster of threads applies the worker environment to the caller's process for the run
+    only; it once left NUMBA_NUM_THREADS=1 behind, and every later numba compile raised."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    out = subprocess.run([sys.executable, "-c", THREADS_AFTER_NUMBA.format(testdir=str(Path(__file__).parent),
+                                                                          out=str(tmp_path / "out"))],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == "2"
+
+
 def test_other_job_key_starts_afresh(rng, tmp_path):
     t, chunks = _job(rng, 3)
     fn = functools.partial(chunkfns.window_counts, t=t, window_us=WINDOW_US, step_us=STEP_US)
