@@ -45,8 +45,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from evproc.errors import PipelineError
-from evproc.kernels.batch_pose import BatchSettings, Problem, State, solve_batch
+from evproc.kernels.batch_pose import BatchSettings, Problem, Solution, State, solve_batch
 from evproc.kernels.camera import Camera
+from evproc.pipelines.programs import program
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
 
 _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
@@ -56,6 +57,22 @@ _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is to
 # issue 17).
 _FACTOR_RANGE = (1.0, 100.0)
 _CONVERGED = 0.05  # a process-noise factor within this of 1 leaves the solution as it is
+
+
+
+@program(static_argnames=("settings",))
+def _solve_flat(camera: Camera, x0: State, prob: Problem, settings: BatchSettings) -> tuple:
+    """solve_batch with its Solution as plain tuples (an exported program's results must be of
+    registered tree types)."""
+    sol = solve_batch.__wrapped__(camera, x0, prob, settings)
+    return (tuple(sol.state), *sol[1:])
+
+
+def _solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSettings) -> Solution:
+    """solve_batch as a pipeline program: a fresh process (the client of every run) loads its
+    exported copy instead of tracing and lowering it (bench/RESULTS.md, issue 18)."""
+    state, *rest = _solve_flat(camera, x0, prob, settings=settings)
+    return Solution(State(*state), *rest)
 
 SIGMA_COLUMNS = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_distance_m")
 """Per-pose 1-sigma marginal position uncertainty columns (camera frame axes and along the line of sight)."""
@@ -330,7 +347,7 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
                    dt_s=jnp.asarray(dt), anchored=jnp.asarray(ext(np.ones(n, bool), False)),
                    psd_translation=jnp.float64(psd[0]), psd_rotation=jnp.float64(psd[1]))
     x0 = State(*(jnp.asarray(ext(a), jnp.float64) for a in init))
-    sol = solve_batch(camera, x0, prob, settings.solver)
+    sol = _solve_batch(camera, x0, prob, settings.solver)
     scale_px, scale_psd = 1.0, np.ones(2)
     for _ in range(settings.calibration_rounds):
         # Variance components (Foerstner 1979): each group's chi^2 over its redundancy estimates the
@@ -353,7 +370,7 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
         prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m), along_px=prob.along_px * np.sqrt(f_m),
                              psd_translation=jnp.float64(psd[0] * scale_psd[0]),
                              psd_rotation=jnp.float64(psd[1] * scale_psd[1]))
-        sol = solve_batch(camera, sol.state, prob, settings.solver)
+        sol = _solve_batch(camera, sol.state, prob, settings.solver)
     return {"t": np.asarray(sol.state.t)[:n], "R": np.asarray(sol.state.R)[:n], "v": np.asarray(sol.state.v)[:n],
             "w": np.asarray(sol.state.w)[:n], "a": np.asarray(sol.state.a)[:n],
             "alpha": np.asarray(sol.state.alpha)[:n], "cov": np.asarray(sol.cov)[:n],

@@ -167,3 +167,28 @@ def test_constellation_chunk_identical_to_plain_jit(octo, tmp_path):
                 np.testing.assert_array_equal(got[col], a, err_msg=col)  # NaN == NaN here
             else:
                 assert got[col].tolist() == a.tolist(), col
+
+
+def test_batch_segment_solve_identical_to_plain_jit(tmp_path, rng):
+    # The flight's batch solve runs as a pipeline program (exported, then loaded in a fresh process).
+    from evproc.pipelines import batch
+    from tests.pipelines.test_batch import LEDS, SETTINGS, _flight
+
+    _, _, rows, blobs, model, _ = _flight(rng, 60)
+    prob = batch.build_problem(rows, blobs, model.led_ids, model.led_freqs_hz, SETTINGS)
+
+    def solve():
+        return batch.solve_segment(model.camera, LEDS, prob.t_us, prob.uv, prob.sigma_px, prob.along_px, prob.mask,
+                                   prob.init, SETTINGS)
+
+    want = solve()
+    first = programs.ProgramCache(tmp_path)
+    exported = _run_with(first, solve)
+    loaded = programs.ProgramCache(tmp_path)
+    again = _run_with(loaded, solve)
+    assert first.stats["misses"] == 1 and first.stats["fallbacks"] == 0
+    assert loaded.stats["hits"] == 1 and loaded.stats["misses"] == 0
+    for got in (exported, again):
+        assert set(got) == set(want)
+        for k, a in want.items():
+            np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(a), err_msg=k)
