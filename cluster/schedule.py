@@ -34,8 +34,8 @@ from tqdm import tqdm
 
 from evproc.cluster.partition import Chunk
 from evproc.cluster.workers import (PinCpus, WorkerEnvironment, WorkerSettings, apply_environment, check_start_method,
-                                    compile_stats, dask_config, environment_notes, restored_environ,
-                                    worker_environment)
+                                    compile_stats, dask_config, environment_notes, preload_worker_modules,
+                                    restored_environ, worker_environment)
 from evproc.errors import ClusterError, EvprocError
 from evproc.fileio import atomic_write_bytes
 
@@ -290,6 +290,7 @@ def _run_on_cluster(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, say
             cluster = LocalCluster(n_workers=1, threads_per_worker=n, processes=False, protocol="tcp", **common)
             where = f"local:{n} threads"
         else:
+            preload_worker_modules(_task_modules(fn))
             with dask.config.set(dask_config(s.worker)):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        env=worker_environment(s.worker), **common)
@@ -323,6 +324,16 @@ def _run_on_cluster(fn, todo, chunks_dir, job_key, s: ScheduleSettings, bar, say
         if cluster is not None:
             cluster.close()
     return where, dashboard, stats
+
+
+def _task_modules(fn: ChunkFn) -> list[str]:
+    """Modules a worker imports to run ``fn``: the worker setup's (the compilation cache and the
+    exported programs, and with them jax), the task's class and its pipeline function's."""
+    mods = ["evproc.cluster.workers", "evproc.programs", type(fn).__module__]
+    process = getattr(fn, "process", None)
+    if getattr(process, "__module__", None):
+        mods.append(process.__module__)
+    return [m for m in dict.fromkeys(mods) if m != "__main__"]
 
 
 def _dashboard(client: Client) -> str | None:

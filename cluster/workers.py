@@ -1,8 +1,11 @@
 """Worker process environment for JAX/numba/numpy tasks under dask.distributed.
 
 Why each setting (see docs/cluster.md):
-- Start method ``spawn``: a forked child inherits JAX's/XLA's threads and locks in an unknown
-  state and can deadlock; spawn (dask's default, asserted here) starts a clean interpreter.
+- Start method ``forkserver`` (``spawn`` where the platform lacks it; ``fork`` is refused): a child
+  forked from the client inherits JAX's/XLA's threads and locks in an unknown state and can
+  deadlock. The fork server is a clean interpreter that imports the workers' modules (jax, the
+  pipeline; :func:`preload_worker_modules`) without starting any JAX backend or thread, then forks
+  each worker from that state: the imports are paid once per run instead of once per worker.
 - One compute thread per worker process: dask parallelises over processes; XLA's Eigen pool,
   OpenBLAS, MKL, OpenMP and numba would otherwise each start one thread per core in every
   worker and oversubscribe the machine. The variables must be set before numpy/jax are
@@ -34,6 +37,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import logging
+import multiprocessing
 import os
 import sys
 from collections.abc import Sequence
@@ -360,12 +364,32 @@ def _xla_flags(threads: int) -> str:
     return " ".join(kept + [f"--xla_cpu_multi_thread_eigen={multi}", f"intra_op_parallelism_threads={threads}"])
 
 
+def start_method() -> str:
+    """``forkserver`` where the platform has it, else ``spawn`` (see the module docstring)."""
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
 def dask_config(settings: WorkerSettings | None = None) -> dict[str, object]:
-    """dask config for local clusters: spawn start method and the worker environment pre-spawn."""
+    """dask config for local clusters: the start method and the worker environment pre-spawn."""
     return {
-        "distributed.worker.multiprocessing-method": "spawn",
+        "distributed.worker.multiprocessing-method": start_method(),
         "distributed.nanny.pre-spawn-environ": worker_environment(settings),
     }
+
+
+def preload_worker_modules(modules: Sequence[str]) -> bool:
+    """Have the fork server import ``modules`` (the tasks' own, e.g. a pipeline and with it jax)
+    once, before it forks the first worker, so local workers start with them imported; False
+    where workers are spawned. Takes effect only if the fork server has not started yet (it is
+    started with the first worker, once per process); distributed's own preload (itself) is kept."""
+    if start_method() != "forkserver":
+        return False
+    from distributed.utils import get_mp_context
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        ctx = get_mp_context()  # distributed sets its preload here, once per process
+    ctx.set_forkserver_preload(["distributed", *modules])
+    return True
 
 
 def check_start_method() -> None:

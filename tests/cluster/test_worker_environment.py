@@ -129,3 +129,47 @@ def test_settings_that_need_a_fresh_process_are_named(tmp_path):
     assert len([n for n in out["notes"] if n.startswith("XLA_FLAGS=")]) == 1
     assert all("fresh worker" in n for n in out["notes"]) and len(out["notes"]) == 2
     assert out["cache"] == str(tmp_path / "cache")  # the cache still applies at run time
+
+
+_PRELOAD = """
+import json, os, sys
+import numpy as np
+from evproc.cluster.partition import Chunk
+from evproc.cluster.schedule import ScheduleSettings, merge_tables, run_chunks
+
+
+class Task:
+    # The pipeline function is named only in the client: the task pickles without it, so a worker
+    # holds its module only if the fork server imported it before forking the worker.
+    @property
+    def process(self):
+        from evproc.eval.stats import error_stats
+        return error_stats
+
+    def __call__(self, chunk):
+        return {"t0_us": np.array([chunk.t0_us]), "seen": np.array(["evproc.eval.stats" in sys.modules]),
+                "environ": np.array([os.environ.get("MALLOC_ARENA_MAX", "")])}
+
+
+if __name__ == "__main__":
+    chunks = [Chunk(index=0, t0_us=0, t1_us=10, read_t0_us=0, read_t1_us=10)]
+    res = run_chunks(Task(), chunks, out_dir=sys.argv[1], job_key="k",
+                     settings=ScheduleSettings(n_workers=1, progress=False), log=lambda m: None)
+    t = merge_tables(res.paths)
+    print(json.dumps({"seen": bool(t["seen"][0]), "environ": str(t["environ"][0])}))
+"""
+
+
+def test_local_workers_fork_from_a_server_that_imported_the_task_modules(tmp_path):
+    # Each worker would otherwise import Python, distributed, jax and the pipeline anew (~3-4 CPU-s
+    # per worker per run, bench/RESULTS.md issue 18); the fork server imports them once.
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork server on this platform: workers are spawned")
+    script = tmp_path / "preload.py"
+    script.write_text(_PRELOAD)
+    out = json.loads(subprocess.run([sys.executable, str(script), str(tmp_path / "out")], check=True,
+                                    capture_output=True, text=True, timeout=600).stdout)
+    assert out["seen"], "the worker was not forked from a server that preloaded the task's modules"
+    assert out["environ"] == "2"  # the worker environment still reaches forked workers

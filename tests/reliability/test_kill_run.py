@@ -91,8 +91,11 @@ def test_killed_dask_worker_is_survived(scene, reference, tmp_path):
     out = tmp_path / "out"
     proc = cli("run", str(config))
     _wait_for_chunks(out, 1, proc)
-    spawned = [p for p in psutil.Process(proc.pid).children(recursive=True) if "spawn_main" in " ".join(p.cmdline())]
-    workers = [p for p in spawned if "resource_tracker" not in " ".join(p.cmdline())]
+    # Workers are forked from the fork server (the same command line as it), or spawned.
+    started = [p for p in psutil.Process(proc.pid).children(recursive=True)
+               if any(k in " ".join(p.cmdline()) for k in ("spawn_main", "forkserver"))]
+    servers = {p.pid for p in started if p.ppid() == proc.pid and "forkserver" in " ".join(p.cmdline())}
+    workers = [p for p in started if "resource_tracker" not in " ".join(p.cmdline()) and p.pid not in servers]
     assert workers, "no worker processes found"
     victim = max(workers, key=lambda p: p.memory_info().rss)  # a worker that has loaded the pipeline
     victim.send_signal(signal.SIGKILL)
