@@ -369,12 +369,49 @@ def start_method() -> str:
     return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
 
 
+_HASH_SEED = "6640"  # the PYTHONHASHSEED distributed's nanny gives workers when none is set
+_EARLY_SERVER_ENV: dict[str, str] | None = None
+
+
+def _server_environment(settings: WorkerSettings | None) -> dict[str, str]:
+    return {**worker_environment(settings), "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED") or _HASH_SEED}
+
+
 def dask_config(settings: WorkerSettings | None = None) -> dict[str, object]:
-    """dask config for local clusters: the start method and the worker environment pre-spawn."""
+    """dask config for local clusters: the start method and the worker environment pre-spawn.
+    Workers are spawned if a fork server started early (:func:`start_fork_server`) has another
+    environment than ``settings`` give: its imports read their thread limits when it started."""
+    early = _EARLY_SERVER_ENV is not None and _EARLY_SERVER_ENV != _server_environment(settings)
     return {
-        "distributed.worker.multiprocessing-method": start_method(),
+        "distributed.worker.multiprocessing-method": "spawn" if early else start_method(),
         "distributed.nanny.pre-spawn-environ": worker_environment(settings),
     }
+
+
+def start_fork_server(modules: Sequence[str], settings: WorkerSettings | None = None) -> bool:
+    """Start the local workers' fork server now, with the worker environment of ``settings``,
+    preloading ``modules``: its imports (jax, ~3 CPU-s) then run beside the caller's own instead
+    of after them, when its first worker is started. False where workers are spawned or a fork
+    server runs already. A local cluster whose worker settings differ from ``settings`` spawns its
+    workers instead (:func:`dask_config`); a run without local worker processes leaves it idle."""
+    global _EARLY_SERVER_ENV
+    from multiprocessing import forkserver
+
+    if _EARLY_SERVER_ENV is not None or not preload_worker_modules(modules):
+        return False
+    env = _server_environment(settings)
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    _EARLY_SERVER_ENV = env
+    return True
 
 
 def preload_worker_modules(modules: Sequence[str]) -> bool:

@@ -71,6 +71,11 @@ def _apply_overrides(config, args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     # Imported here, not at module level: evproc.config pulls in dask, and every evproc command
     # builds this parser.
+    from evproc.cluster.workers import start_fork_server
+
+    if args.scheduler is None and not args.threads and args.workers != 0:
+        # The local workers' fork server imports jax beside this process's imports (evproc.config).
+        start_fork_server(("evproc.programs", "evproc.cluster.tasks"))
     from evproc.config import is_manifest, load_manifest, load_run_config, run_config_from_dict
     from evproc.run import run as run_pipeline
 

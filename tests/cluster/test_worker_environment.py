@@ -152,24 +152,31 @@ class Task:
 
 
 if __name__ == "__main__":
+    from evproc.cluster.workers import WorkerSettings, start_fork_server
+
+    threads = int(sys.argv[3])
+    if sys.argv[2] == "early":  # the fork server started before the run, as `evproc run` does
+        assert start_fork_server(("evproc.eval.stats",))
     chunks = [Chunk(index=0, t0_us=0, t1_us=10, read_t0_us=0, read_t1_us=10)]
-    res = run_chunks(Task(), chunks, out_dir=sys.argv[1], job_key="k",
-                     settings=ScheduleSettings(n_workers=1, progress=False), log=lambda m: None)
+    res = run_chunks(Task(), chunks, out_dir=sys.argv[1], job_key="k", log=lambda m: None,
+                     settings=ScheduleSettings(n_workers=1, progress=False, worker=WorkerSettings(threads=threads)))
     t = merge_tables(res.paths)
     print(json.dumps({"seen": bool(t["seen"][0]), "environ": str(t["environ"][0])}))
 """
 
 
-def test_local_workers_fork_from_a_server_that_imported_the_task_modules(tmp_path):
+@pytest.mark.parametrize("start, threads, seen", [("with-cluster", 1, True), ("early", 1, True), ("early", 2, False)])
+def test_local_workers_fork_from_a_server_that_imported_the_task_modules(tmp_path, start, threads, seen):
     # Each worker would otherwise import Python, distributed, jax and the pipeline anew (~3-4 CPU-s
-    # per worker per run, bench/RESULTS.md issue 18); the fork server imports them once.
+    # per worker per run, bench/RESULTS.md issue 18); the fork server imports them once. One started
+    # early with the default worker environment serves a run with other thread limits by spawning.
     import multiprocessing
 
     if "forkserver" not in multiprocessing.get_all_start_methods():
         pytest.skip("no fork server on this platform: workers are spawned")
     script = tmp_path / "preload.py"
     script.write_text(_PRELOAD)
-    out = json.loads(subprocess.run([sys.executable, str(script), str(tmp_path / "out")], check=True,
-                                    capture_output=True, text=True, timeout=600).stdout)
-    assert out["seen"], "the worker was not forked from a server that preloaded the task's modules"
+    out = json.loads(subprocess.run([sys.executable, str(script), str(tmp_path / "out"), start, str(threads)],
+                                    check=True, capture_output=True, text=True, timeout=600).stdout)
+    assert out["seen"] == seen, "a worker holds the preloaded module exactly when it was forked from the server"
     assert out["environ"] == "2"  # the worker environment still reaches forked workers
