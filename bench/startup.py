@@ -36,13 +36,33 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _adopt_orphans() -> None:
+    """Become the subreaper of the runs (Linux): the local workers' fork server outlives the
+    `evproc run` process by a moment and is then reparented here, so its CPU and its workers'
+    count in RUSAGE_CHILDREN once :func:`_reap` has waited for it."""
+    if sys.platform == "linux":
+        import ctypes
+
+        ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+
+
+def _reap() -> None:
+    while True:
+        try:
+            os.waitpid(-1, 0)
+        except ChildProcessError:
+            return
+
+
 def evproc_run(config: Path, out: Path, env: dict[str, str], flags: tuple[str, ...] = ()) -> dict:
     """Wall s, CPU s of the CLI process and its children, and run.json's compilation figures."""
     c0, w0 = _children_cpu_s(), time.perf_counter()
     subprocess.run([sys.executable, "-m", "evproc.cli.main", "run", str(config), "-o", str(out), "--overwrite",
                     "--no-progress", *flags], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                    env={**os.environ, **env})
-    wall, cpu = time.perf_counter() - w0, _children_cpu_s() - c0
+    wall = time.perf_counter() - w0
+    _reap()
+    cpu = _children_cpu_s() - c0
     return {"wall_s": wall, "cpu_s": cpu, "load": os.getloadavg()[0],
             "cache": json.loads((out / "run.json").read_text())["jax_compilation_cache"]}
 
@@ -70,6 +90,7 @@ def main() -> None:
                     help="exported: exported programs off/on (2 worker processes); threads: 2 worker processes "
                          "against the local cluster of threads (--threads), exported programs on")
     args = ap.parse_args()
+    _adopt_orphans()
     modes = {"exported": (("off", ()), ("on", ())),
              "threads": (("processes", ()), ("threads", ("--threads",)))}[args.compare]
     args.work.mkdir(parents=True, exist_ok=True)
