@@ -71,9 +71,9 @@ def _apply_overrides(config, args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     # Imported here, not at module level: evproc.config pulls in dask, and every evproc command
     # builds this parser.
-    from evproc.cluster.workers import start_fork_server
+    if _default_local_workers(args):
+        from evproc.cluster.workers import start_fork_server
 
-    if args.scheduler is None and not args.threads and args.workers != 0:
         # The local workers' fork server imports jax beside this process's imports (evproc.config).
         start_fork_server(("evproc.programs", "evproc.cluster.tasks"))
     from evproc.config import is_manifest, load_manifest, load_run_config, run_config_from_dict
@@ -100,6 +100,26 @@ def run(args: argparse.Namespace) -> int:
               f"[{result.schedule.n_computed} chunks computed, {result.schedule.n_skipped} resumed, "
               f"{result.schedule.where}]")
     return 0
+
+
+def _default_local_workers(args: argparse.Namespace) -> bool:
+    """Whether the run will use local worker processes with the default worker settings, as far as
+    the flags and the config file's ``schedule`` say (read as plain YAML: no config import yet)."""
+    if args.scheduler is not None or args.threads or args.workers == 0:
+        return False
+    if args.config is None:
+        return True
+    from evproc.yamlsafe import load_yaml
+
+    try:
+        data = load_yaml(args.config, ConfigError)
+    except ConfigError:
+        return False  # reported by the config's own loading
+    schedule = data.get("schedule") or {}
+    if "format" in data or not isinstance(schedule, dict):  # a manifest: settings per run
+        return False
+    return not (schedule.get("scheduler") or schedule.get("threads") or schedule.get("n_workers") == 0
+                or schedule.get("worker"))
 
 
 def _merge_flags(path: Path, flags: dict):
