@@ -370,7 +370,9 @@ def start_method() -> str:
 
 
 _HASH_SEED = "6640"  # the PYTHONHASHSEED distributed's nanny gives workers when none is set
-_EARLY_SERVER_ENV: dict[str, str] | None = None
+_SERVER_ENV: dict[str, str] | None = None
+"""The worker environment this process's fork server started with (early, or with the first local
+cluster's first worker); None until then. Its imports read their thread limits at that start."""
 
 
 def _server_environment(settings: WorkerSettings | None) -> dict[str, str]:
@@ -379,11 +381,18 @@ def _server_environment(settings: WorkerSettings | None) -> dict[str, str]:
 
 def dask_config(settings: WorkerSettings | None = None) -> dict[str, object]:
     """dask config for local clusters: the start method and the worker environment pre-spawn.
-    Workers are spawned if a fork server started early (:func:`start_fork_server`) has another
-    environment than ``settings`` give: its imports read their thread limits when it started."""
-    early = _EARLY_SERVER_ENV is not None and _EARLY_SERVER_ENV != _server_environment(settings)
+    The fork server is started once per process, with the environment of the first local cluster
+    (or of :func:`start_fork_server`); a later cluster whose worker settings give another
+    environment spawns its workers instead, since the server's imports kept the first limits."""
+    global _SERVER_ENV
+    env, method = _server_environment(settings), start_method()
+    if method == "forkserver":
+        if _SERVER_ENV is None:
+            _SERVER_ENV = env
+        elif _SERVER_ENV != env:
+            method = "spawn"
     return {
-        "distributed.worker.multiprocessing-method": "spawn" if early else start_method(),
+        "distributed.worker.multiprocessing-method": method,
         "distributed.nanny.pre-spawn-environ": worker_environment(settings),
     }
 
@@ -394,10 +403,10 @@ def start_fork_server(modules: Sequence[str], settings: WorkerSettings | None = 
     of after them, when its first worker is started. False where workers are spawned or a fork
     server runs already. A local cluster whose worker settings differ from ``settings`` spawns its
     workers instead (:func:`dask_config`); a run without local worker processes leaves it idle."""
-    global _EARLY_SERVER_ENV
+    global _SERVER_ENV
     from multiprocessing import forkserver
 
-    if _EARLY_SERVER_ENV is not None or not preload_worker_modules(modules):
+    if _SERVER_ENV is not None or not preload_worker_modules(modules):
         return False
     env = _server_environment(settings)
     saved = {k: os.environ.get(k) for k in env}
@@ -410,7 +419,7 @@ def start_fork_server(modules: Sequence[str], settings: WorkerSettings | None = 
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    _EARLY_SERVER_ENV = env
+    _SERVER_ENV = env
     return True
 
 

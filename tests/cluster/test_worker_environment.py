@@ -155,9 +155,12 @@ if __name__ == "__main__":
     from evproc.cluster.workers import WorkerSettings, start_fork_server
 
     threads = int(sys.argv[3])
+    chunks = [Chunk(index=0, t0_us=0, t1_us=10, read_t0_us=0, read_t1_us=10)]
     if sys.argv[2] == "early":  # the fork server started before the run, as `evproc run` does
         assert start_fork_server(("evproc.eval.stats",))
-    chunks = [Chunk(index=0, t0_us=0, t1_us=10, read_t0_us=0, read_t1_us=10)]
+    if sys.argv[2] == "after-cluster":  # a first cluster with the default settings starts the server
+        run_chunks(Task(), chunks, out_dir=sys.argv[1] + "-first", job_key="k", log=lambda m: None,
+                   settings=ScheduleSettings(n_workers=1, progress=False))
     res = run_chunks(Task(), chunks, out_dir=sys.argv[1], job_key="k", log=lambda m: None,
                      settings=ScheduleSettings(n_workers=1, progress=False, worker=WorkerSettings(threads=threads)))
     t = merge_tables(res.paths)
@@ -165,11 +168,13 @@ if __name__ == "__main__":
 """
 
 
-@pytest.mark.parametrize("start, threads, seen", [("with-cluster", 1, True), ("early", 1, True), ("early", 2, False)])
+@pytest.mark.parametrize("start, threads, seen", [("with-cluster", 1, True), ("early", 1, True), ("early", 2, False),
+                                                  ("after-cluster", 1, True), ("after-cluster", 2, False)])
 def test_local_workers_fork_from_a_server_that_imported_the_task_modules(tmp_path, start, threads, seen):
     # Each worker would otherwise import Python, distributed, jax and the pipeline anew (~3-4 CPU-s
     # per worker per run, bench/RESULTS.md issue 18); the fork server imports them once. One started
-    # early with the default worker environment serves a run with other thread limits by spawning.
+    # (early or by a first cluster) with the default worker environment serves a run with other
+    # thread limits by spawning.
     import multiprocessing
 
     if "forkserver" not in multiprocessing.get_all_start_methods():
