@@ -28,9 +28,9 @@ class SegmentTask:
     settings: batch.BatchEstimatorSettings
 
     def __call__(self, item: tuple) -> dict[str, np.ndarray]:
-        t_us, uv, sigma, along, mask, init = item
+        t_us, uv, sigma, along, mask, init, merged = item
         return batch.solve_segment(self.camera, self.points_m, t_us, uv, sigma, along, mask, State(*init),
-                                   self.settings)
+                                   self.settings, **merged)
 
 
 def solve_flight(prob: batch.FlightProblem, *, camera: Camera, points_m: np.ndarray, step_us: int,
@@ -46,7 +46,10 @@ def solve_flight(prob: batch.FlightProblem, *, camera: Camera, points_m: np.ndar
         lo, _, c0, _ = bounds[-2]
         bounds = bounds[:-2] + [(lo, len(prob.t_us), c0, len(prob.t_us))]
     items = [(prob.t_us[lo:hi], prob.uv[lo:hi], prob.sigma_px[lo:hi], prob.along_px[lo:hi], prob.mask[lo:hi],
-              tuple(np.asarray(a)[lo:hi] for a in prob.init)) for lo, hi, _, _ in bounds]
+              tuple(np.asarray(a)[lo:hi] for a in prob.init),
+              {} if prob.partner is None else {"partner": prob.partner[lo:hi], "share": prob.share[lo:hi],
+                                               "merge_px": prob.merge_px[lo:hi]})
+             for lo, hi, _, _ in bounds]
     task = SegmentTask(camera, np.asarray(points_m, np.float64), settings)
     parts = map_items(task, items, schedule, key="evproc-segment")
     return batch.stitch(parts, bounds), len(bounds)
@@ -65,6 +68,13 @@ def estimate_batch(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], *
         return rows
     sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us,
                           settings=settings, schedule=schedule)
+    if settings.merged_blobs:
+        predicted = batch.predicted_images(model.camera, model.led_positions_m, sol)
+        again = batch.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, predicted, settings)
+        if again is not None:  # blobs of two LEDs found: solve again with them explained
+            prob = again
+            sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us,
+                                  settings=settings, schedule=schedule)
     est = batch.pose_rows(prob, sol, np.asarray(model.led_ids), settings)
     keep = est.pop("keep")
     rows = {k: np.asarray(poses[k])[keep] for k in keep_cols}

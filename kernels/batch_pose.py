@@ -8,12 +8,14 @@ over the states x_k of the N windows: body position t (m) and rotation R in the 
 (p_cam = R p_body + t), their rates v (m/s) and w (rad/s, camera frame) and, under the
 constant-acceleration prior, their second derivatives a (m/s^2) and alpha (rad/s^2, camera frame).
 
-- r_kj = W_kj (project(R_k p_j + t_k) - uv_kj): LED j's identified centroid (px) through the
-  camera model (any lens of ``evproc.kernels.camera``), whitened by its pixel noise: covariance
-  sigma_kj^2 I + m_kj m_kj^T (an isotropic part and one along the image direction m_kj), so
-  W = I / sigma + c m m^T with c = -1 / (sigma s (sigma + s)), s^2 = sigma^2 + |m|^2 (W^T W is the
-  covariance's inverse). rho is the Huber or Cauchy loss (iteratively reweighted, Triggs et al.
-  2000, Sec. 3.3).
+- r_kj = W_kj (u_kj - uv_kj): LED j's identified centroid (px) against its prediction
+  u_kj = project(R_k p_j + t_k) through the camera model (any lens of ``evproc.kernels.camera``),
+  whitened by its pixel noise: covariance sigma_kj^2 I + m_kj m_kj^T + q_kj q_kj^T (an isotropic
+  part and two along image directions m_kj, q_kj), W = L^-1 with L L^T the covariance (2 x 2
+  Cholesky; W^T W is the covariance's inverse). A blob that merged LED j with a neighbour i
+  (``partner``) is the event-weighted mean of both LEDs' light: with i's share s_kj of its events,
+  u_kj = (1 - s_kj) project(R_k p_j + t_k) + s_kj project(R_k p_i + t_k). rho is the Huber or
+  Cauchy loss (iteratively reweighted, Triggs et al. 2000, Sec. 3.3).
 - e_k: the motion prior between windows k and k+1, an exactly sparse Gaussian-process prior: per
   axis e = Q^-1/2 (s_(k+1) - Phi s_k) with s = (p, p', ..., p^(K-1)) the K derivatives of the state
   and white noise of PSD q on the K-th, Phi_ij = dt^(j-i) / (j-i)! (j >= i) and
@@ -81,8 +83,9 @@ class BatchSettings:
     """Weak prior of each acceleration on its initial value (constant acceleration), m/s^2."""
     anchor_radps2: float = 100.0
     """Weak prior of each angular acceleration on its initial value (constant acceleration), rad/s^2."""
-    max_iterations: int = 30
-    """Levenberg-Marquardt iterations at most, iterations."""
+    max_iterations: int = 200
+    """Levenberg-Marquardt iterations at most (the loop stops at ``rel_tol`` first: 17-34 on the
+    bench flights, 40-140 on a weakly observed 2-LED stretch of the 18-D problem), iterations."""
     rel_tol: float = 1e-10
     """Stop when an accepted step lowers the cost by less than this fraction, 1."""
     initial_damping: float = 1e-4
@@ -127,6 +130,14 @@ class Problem(NamedTuple):
     velocity), m^2/s^3, or jerk (constant acceleration), m^2/s^5."""
     psd_rotation: Array
     """() the same for attitude: rad^2/s^3 (constant velocity) or rad^2/s^5 (constant acceleration)."""
+    partner: Array | None = None
+    """(N, L) int: the LED whose light merged into LED j's blob (column index; j itself: none). None:
+    no merged blobs (the program without the merged-pair prediction)."""
+    share: Array | None = None
+    """(N, L) the partner's share of the blob's events, 1 (0: none)."""
+    merge_px: Array | None = None
+    """(N, L, 2) centroid noise along a second image direction (the share's uncertainty times the
+    LEDs' separation), px; None: zeros."""
 
 
 class Solution(NamedTuple):
@@ -182,7 +193,19 @@ def _left_jacobian_inv(phi: Array) -> Array:
     return jnp.eye(3, dtype=phi.dtype) - 0.5 * K + c * (K @ K)
 
 
-def _meas(camera: Camera, t, R, uv_obs, sigma, along, mask, points_m):
+def _whitener(sigma: Array, along: Array, merge: Array | None) -> Array:
+    """(L, 2, 2) W = L^-1, L L^T = sigma^2 I + m m^T + q q^T (m ``along``, q ``merge``; closed-form 2 x 2)."""
+    cov = sigma[:, None, None] ** 2 * jnp.eye(2, dtype=sigma.dtype) + along[:, :, None] * along[:, None, :]
+    if merge is not None:
+        cov = cov + merge[:, :, None] * merge[:, None, :]
+    l11 = jnp.sqrt(cov[:, 0, 0])
+    l21 = cov[:, 1, 0] / l11
+    l22 = jnp.sqrt(cov[:, 1, 1] - l21 * l21)
+    zero = jnp.zeros_like(l11)
+    return jnp.stack([jnp.stack([1.0 / l11, zero], -1), jnp.stack([-l21 / (l11 * l22), 1.0 / l22], -1)], -2)
+
+
+def _meas(camera: Camera, t, R, uv_obs, sigma, along, mask, points_m, partner=None, share=None, merge=None):
     """Whitened residuals (L, 2) of one window and their Jacobian (L, 2, 6) on (dt, dphi).
 
     The model's validity flag is not used: dropping a residual where a pose pushes an LED out of
@@ -194,10 +217,10 @@ def _meas(camera: Camera, t, R, uv_obs, sigma, along, mask, points_m):
     J_p = jax.vmap(jax.jacfwd(lambda q: project(camera, q)[0]))(p)  # (L, 2, 3)
     # Left perturbation: exp(dphi) R p_j + t + dt ~ R p_j + t + dt - hat(R p_j) dphi.
     J = jnp.concatenate([J_p, -J_p @ so3.hat(p_rot)], axis=-1)
-    s = jnp.sqrt(sigma**2 + jnp.sum(along * along, axis=-1))
-    c = -1.0 / (sigma * s * (sigma + s))
-    W = jnp.eye(2, dtype=sigma.dtype) / sigma[:, None, None] + c[:, None, None] * along[:, :, None] * along[:, None, :]
-    W = jnp.where(mask[:, None, None], W, 0.0)
+    if partner is not None:  # a merged blob: the share-weighted mean of both LEDs' images
+        uv = (1.0 - share)[:, None] * uv + share[:, None] * uv[partner]
+        J = (1.0 - share)[:, None, None] * J + share[:, None, None] * J[partner]
+    W = jnp.where(mask[:, None, None], _whitener(sigma, along, merge), 0.0)
     return jnp.einsum("lab,lb->la", W, uv - uv_obs), W @ J
 
 
@@ -273,8 +296,14 @@ def _anchor(x: State, x0: State, anchored: Array, settings: BatchSettings) -> tu
 
 
 def _factors(camera, x: State, x0: State, prob: Problem, Linv, settings: BatchSettings):
-    r, Jm = jax.vmap(lambda t, R, uv, sg, al, m: _meas(camera, t, R, uv, sg, al, m, prob.points_m))(
-        x.t, x.R, prob.uv, prob.sigma_px, prob.along_px, prob.mask)
+    if prob.partner is None:
+        r, Jm = jax.vmap(lambda t, R, uv, sg, al, m: _meas(camera, t, R, uv, sg, al, m, prob.points_m))(
+            x.t, x.R, prob.uv, prob.sigma_px, prob.along_px, prob.mask)
+    else:
+        merge = jnp.zeros_like(prob.along_px) if prob.merge_px is None else prob.merge_px
+        r, Jm = jax.vmap(lambda t, R, uv, sg, al, m, pa, sh, mg: _meas(camera, t, R, uv, sg, al, m, prob.points_m,
+                                                                      pa, sh, mg))(
+            x.t, x.R, prob.uv, prob.sigma_px, prob.along_px, prob.mask, prob.partner, prob.share, merge)
     order = MOTION_ORDER[settings.motion]
     e, Ja, Jb = jax.vmap(partial(_prior, order=order))(tuple(f[:-1] for f in x), tuple(f[1:] for f in x),
                                                        prob.dt_s, Linv)
@@ -345,6 +374,9 @@ def solve_batch(camera: Camera, x0: State, prob: Problem, settings: BatchSetting
     x, cost, D, U, _, _, it, _ = jax.lax.while_loop(cond, body, init)
     cov, cov_up = banded.inverse_blocks(D, U)
     uv, _ = project(camera, jnp.einsum("nij,lj->nli", x.R, prob.points_m) + x.t[:, None, :])
+    if prob.partner is not None:
+        uv = (1.0 - prob.share)[..., None] * uv + prob.share[..., None] * jnp.take_along_axis(
+            uv, prob.partner[..., None], axis=1)
     res = jnp.where(prob.mask[..., None], uv - prob.uv, 0.0)
     # Variance components (Foerstner 1979): a group's redundancy is its rows less its share
     # tr(J_g^T J_g C) of the parameters. Measurements touch one window, so their share needs the

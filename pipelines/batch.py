@@ -27,6 +27,25 @@ and the centroid by u times that (``along_px``, its standard deviation times its
 u / (f sqrt 12)). bench/RESULTS.md, issue 17, checks it against the simulator (the along-motion
 errors scale with image speed and with 1/f).
 
+Two LEDs whose images lie closer than the blob's extent (a distant drone seen edge-on, a wide
+lens) make one connected component, which the frequency decoding gives one LED's identity; the
+other LED gets no blob. The component's centroid is then the event-weighted mean of both LEDs'
+light, shifted towards the hidden neighbour by its share of the events (bench/RESULTS.md, issue 17:
+0.22 of the separation, median, at 18 m with a 392 px lens). The share is read from the blob's
+tone coherence |S(f)|^2 / n^2 at its LED's frequency f: the tone power counts only that LED's
+events, so a foreign share s lowers the coherence to (1 - s)^2 of the LED's own (its running
+median over ``coherence_median_windows`` detections), s = 1 - sqrt(rho) for the ratio rho; its
+standard deviation is r / (2 sqrt(rho)), r the spread of the ratios above 1 (1.4826 x their median:
+foreign light only lowers the coherence). Against the simulator's truth this share is off by
+0.016-0.034 rms on merged blobs. With ``merged_blobs`` the flight is solved twice: the first
+solve's poses predict every LED's image, and a blob of LED j whose share exceeds twice its
+standard deviation, with a neighbour i that has no blob of its own predicted within the blob's
+extent (2 sqrt(A / pi)), is explained as both: its prediction is (1 - s) u_j + s u_i
+(:mod:`evproc.kernels.batch_pose`), with the share's standard deviation times u_i - u_j as a
+further noise direction. Of several such neighbours, the one whose share-weighted mean lies nearest
+the centroid (at the first solve) is taken: a neighbour hidden by the airframe often projects as
+near.
+
 The per-window poses that agree with their neighbours (a running median) initialise the solver,
 interpolated in time between them (linear positions, slerp attitudes) and held at the ends.
 
@@ -38,6 +57,7 @@ Long flights are solved in overlapping segments (:func:`segments`), each segment
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import jax.numpy as jnp
@@ -46,7 +66,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from evproc.errors import PipelineError
 from evproc.kernels.batch_pose import BatchSettings, Problem, State, solve_batch
-from evproc.kernels.camera import Camera
+from evproc.kernels.camera import Camera, project
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
 
 _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
@@ -86,9 +106,16 @@ class BatchEstimatorSettings:
     pixel_floor_px: float = 0.01
     """Centroid noise that neither the events' spread nor a partly seen window explains, px (the
     pixel grid's bias of a few-pixel blob's centroid; add a real camera's calibration error here)."""
+    coherence_median_windows: int = 100
+    """Half-width of the running median of each LED's tone coherence that a merged blob's is
+    compared with, detections (2 s at 50 windows/s: merged stretches last 0.4-0.6 s, bench/RESULTS.md,
+    issue 17, so they stay a minority of it)."""
     count_median_windows: int = 12
     """Half-width of the running medians of each LED's event counts and image speeds that a blob
     is compared with (the share of a window it was seen in, a merged share), detections."""
+    merged_blobs: bool = True
+    """Explain a blob with a neighbouring LED predicted within it and without a blob of its own as
+    both LEDs' light (module docstring; a second solve, only where the first finds such a blob)."""
     calibration_rounds: int = 3
     """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
@@ -144,6 +171,12 @@ class FlightProblem:
     """Initial states (numpy arrays)."""
     flags: np.ndarray
     """(N,) uint32 flags carried from the per-window stage (overflow, ambiguity)."""
+    partner: np.ndarray | None = None
+    """(N, L) int: the neighbour merged into LED j's blob (column index; j itself: none); None: no merged blob."""
+    share: np.ndarray | None = None
+    """(N, L) the partner's share of the blob's events, 1."""
+    merge_px: np.ndarray | None = None
+    """(N, L, 2) the share's uncertainty times the LEDs' predicted separation, px."""
 
 
 def _running_median(a: np.ndarray, half: int) -> np.ndarray:
@@ -154,19 +187,33 @@ def _running_median(a: np.ndarray, half: int) -> np.ndarray:
     return np.nanmedian(np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1), axis=1)
 
 
+@dataclass(frozen=True)
+class Measurements:
+    """The per-window measurement arrays of N windows and L LEDs (see :class:`FlightProblem`)."""
+
+    uv: np.ndarray
+    sigma_px: np.ndarray
+    along_px: np.ndarray
+    mask: np.ndarray
+    partner: np.ndarray | None = None
+    share: np.ndarray | None = None
+    merge_px: np.ndarray | None = None
+
+
 def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.ndarray], led_ids: np.ndarray,
-                 led_freqs_hz: np.ndarray, settings: "BatchEstimatorSettings"
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(uv (N, L, 2), sigma_px (N, L), along_px (N, L, 2), mask (N, L)) of the windows ``t_us``
-    (lengths ``window_us``) from the detection columns of LEDs ``led_ids`` blinking at
-    ``led_freqs_hz``; the noise model is the module docstring's."""
+                 led_freqs_hz: np.ndarray, settings: "BatchEstimatorSettings",
+                 predicted_uv: np.ndarray | None = None) -> Measurements:
+    """The measurements of the windows ``t_us`` (lengths ``window_us``) from the detection columns of
+    LEDs ``led_ids`` blinking at ``led_freqs_hz``; the noise model is the module docstring's.
+    ``predicted_uv`` (N, L, 2), px: every LED's image at a solved pose (NaN: none), which places the
+    merged blobs (module docstring); None: none are looked for."""
     n, n_led = len(t_us), len(led_ids)
     uv, sigma, mask = np.zeros((n, n_led, 2)), np.ones((n, n_led)), np.zeros((n, n_led), bool)
     along = np.zeros((n, n_led, 2))
     lid = np.asarray(blobs["led_id"])
     keep = np.isin(lid, led_ids)
     if not keep.any():
-        return uv, sigma, along, mask
+        return Measurements(uv=uv, sigma_px=sigma, along_px=along, mask=mask)
     k = np.searchsorted(t_us, blobs["t_us"][keep])
     if np.any(k >= n) or np.any(t_us[np.minimum(k, n - 1)] != blobs["t_us"][keep]):
         raise PipelineError("batch: detections name windows that the pose table lacks")
@@ -182,6 +229,19 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
     uv[mask] = np.stack([x[mask], y[mask]], axis=1) / wsum[mask, None]
     var = settings.pixel_floor_px**2 + area / (4 * np.pi * np.where(mask, wsum, 1.0))
     ts = np.asarray(t_us, np.float64) * 1e-6
+    merged = None
+    if predicted_uv is not None and "snr" in blobs:
+        # Tone coherence |S(f)|^2 / n^2 of the LED's frequency in its blobs, event-weighted (snr = |S|^2 / n).
+        coherence = np.bincount(cell, np.asarray(blobs["snr"], np.float64)[keep], size).reshape(n, n_led) \
+            / np.where(mask, wsum, 1.0)
+        s_all, sd_all = np.zeros((n, n_led)), np.zeros((n, n_led))
+        for col in range(n_led):
+            seen = np.flatnonzero(mask[:, col])
+            s_all[seen, col], sd_all[seen, col] = _merged_share(coherence[seen, col], settings.coherence_median_windows)
+        # Only a share beyond twice its standard deviation is taken as a merge (a 95 % test).
+        merged = _merged_neighbours(uv, area, mask, predicted_uv, s_all, mask & (s_all > 2.0 * sd_all))
+    partner = np.broadcast_to(np.arange(n_led), (n, n_led)).copy()
+    share, merge = np.zeros((n, n_led)), np.zeros((n, n_led, 2))
     for col in range(n_led):
         seen = np.flatnonzero(mask[:, col])
         ev = wsum[seen, col]
@@ -213,10 +273,61 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
         # More events than the LED's own: a share f of them is foreign (a merged reflection), up to
         # the blob's radius away.
         f = np.maximum(ev - n_ref, 0.0) / ev
+        if merged is not None:
+            # A neighbour merged into the blob: its share of the events shifts the prediction
+            # (module docstring). The isotropic term above stays: at a merge's ends the running
+            # median mixes merged and own counts (dropped there, the held-out fisheye flight's
+            # 1-sigma share fell from 57.6 to 54.5 %, bench/RESULTS.md, issue 17).
+            gated = merged[0][seen, col] != col
+            s_hat, s_sd = s_all[seen, col], sd_all[seen, col]
+            partner[seen, col] = merged[0][seen, col]
+            share[seen, col] = np.where(gated, s_hat, 0.0)
+            merge[seen, col] = np.where(gated, s_sd, 0.0)[:, None] * merged[1][seen, col]
         shift = np.hypot(shift, f * np.sqrt(area[seen, col] / np.pi))
         var[seen, col] += 0.5 * shift**2  # a shift in an unknown direction: half per axis
     sigma[mask] = np.sqrt(var[mask])
-    return uv, sigma, along, mask
+    if merged is None or np.all(partner == np.arange(n_led)):
+        return Measurements(uv=uv, sigma_px=sigma, along_px=along, mask=mask)
+    return Measurements(uv=uv, sigma_px=sigma, along_px=along, mask=mask, partner=partner, share=share,
+                        merge_px=merge)
+
+
+def _merged_neighbours(uv: np.ndarray, area: np.ndarray, mask: np.ndarray, predicted_uv: np.ndarray,
+                       share: np.ndarray, foreign: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(partner (N, L) int, separation (N, L, 2) px) of each identified blob: among the LEDs without
+    a blob of their own whose predicted image lies within 2 sqrt(A / pi) of the blob's LED's, the
+    one whose share-weighted mean with it, (1 - s) u_j + s u_i, lies nearest the centroid (partner
+    j itself and separation 0 where there is none)."""
+    n_led = mask.shape[1]
+    gap_vec = predicted_uv[:, None, :, :] - predicted_uv[:, :, None, :]  # [k, j, i]: u_i - u_j
+    gap = np.linalg.norm(gap_vec, axis=-1)
+    free = ~mask[:, None, :] & ~np.eye(n_led, dtype=bool)[None] & np.isfinite(gap)
+    near = free & foreign[:, :, None] & (gap < 2.0 * np.sqrt(area / np.pi)[:, :, None])
+    miss = predicted_uv[:, :, None, :] + share[:, :, None, None] * gap_vec - uv[:, :, None, :]
+    miss = np.where(near, np.linalg.norm(miss, axis=-1), np.inf)
+    best = np.argmin(miss, axis=-1)
+    hit = np.isfinite(np.take_along_axis(miss, best[..., None], axis=-1)[..., 0])
+    partner = np.where(hit, best, np.arange(n_led)[None, :])
+    sep = np.where(hit[..., None], np.take_along_axis(gap_vec, best[..., None, None], axis=2)[:, :, 0], 0.0)
+    return partner, sep
+
+
+def _merged_share(coherence: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """(share, its standard deviation) of a neighbour's events in an LED's blobs of tone coherence
+    ``coherence`` (M,): the LED's tone power counts only its own events, |S(f)|^2 ~ (c n_own)^2, so
+    the coherence |S(f)|^2 / n^2 falls to rho = (1 - s)^2 of the LED's own (its running median
+    over ``half`` detections each side), s = 1 - sqrt(rho); its standard deviation r / (2 sqrt(rho)),
+    r the relative spread of the coherences about that median (1.4826 MAD)."""
+    with np.errstate(all="ignore"):  # cells without a coherence: NaN, left out of the medians
+        ref = _running_median(coherence, half)
+    ratio = coherence / ref
+    dev = ratio[np.isfinite(ratio)] - 1.0
+    # Foreign light only lowers the coherence: the spread from the deviations above the median
+    # (the merged blobs below it would widen a two-sided MAD).
+    dev = dev[dev > 0]
+    spread = 1.4826 * np.median(dev) if dev.size else 0.0
+    rho = np.clip(np.where(np.isfinite(ratio), ratio, 1.0), 1e-6, 1.0)
+    return 1.0 - np.sqrt(rho), spread / (2.0 * np.sqrt(rho))
 
 
 _CHAIN_LOOKBACK = 64  # earlier valid poses a pose may follow in the consistent chain
@@ -281,13 +392,35 @@ def build_problem(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], le
     if t_us.size > 1 and np.any(np.diff(t_us) <= 0):
         raise PipelineError("batch: pose rows must be in strictly increasing time order")
     window_us = np.asarray(poses["window_t1_us"], np.int64) - np.asarray(poses["window_t0_us"], np.int64)
-    uv, sigma, along, mask = measurements(t_us, window_us, blobs, np.asarray(led_ids),
-                                          np.asarray(led_freqs_hz, np.float64), settings)
+    meas = measurements(t_us, window_us, blobs, np.asarray(led_ids), np.asarray(led_freqs_hz, np.float64), settings)
     init = initial_states(t_us, poses, settings)
-    if init is None or not mask.any():
+    if init is None or not meas.mask.any():
         return None
-    return FlightProblem(t_us=t_us, uv=uv, sigma_px=sigma, along_px=along, mask=mask, init=init,
-                         flags=np.asarray(poses["flags"], np.uint32))
+    return FlightProblem(t_us=t_us, uv=meas.uv, sigma_px=meas.sigma_px, along_px=meas.along_px, mask=meas.mask,
+                         init=init, flags=np.asarray(poses["flags"], np.uint32))
+
+
+def predicted_images(camera: Camera, points_m: np.ndarray, sol: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, L, 2) every LED's image at the solved poses ``sol`` (t, R), px (NaN outside the lens's domain)."""
+    p = np.einsum("nij,lj->nli", sol["R"], np.asarray(points_m, np.float64)) + sol["t"][:, None]
+    uv, ok = project(camera, jnp.asarray(p))
+    return np.where(np.asarray(ok)[..., None], np.asarray(uv, np.float64), np.nan)
+
+
+def with_merged_blobs(prob: FlightProblem, poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray],
+                      led_ids: np.ndarray, led_freqs_hz: np.ndarray, predicted_uv: np.ndarray,
+                      settings: BatchEstimatorSettings) -> FlightProblem | None:
+    """The problem again with its merged blobs placed from ``predicted_uv`` (:func:`predicted_images`
+    at a first solve's poses); None when no blob is merged (the first solve stands). It keeps the
+    first problem's initial states: solved from the first solution instead, the same minimum took
+    67-91 iterations rather than 26-34 (bench/RESULTS.md, issue 17)."""
+    window_us = np.asarray(poses["window_t1_us"], np.int64) - np.asarray(poses["window_t0_us"], np.int64)
+    meas = measurements(prob.t_us, window_us, blobs, np.asarray(led_ids), np.asarray(led_freqs_hz, np.float64),
+                        settings, predicted_uv)
+    if meas.partner is None:
+        return None
+    return dataclasses.replace(prob, uv=meas.uv, sigma_px=meas.sigma_px, along_px=meas.along_px, mask=meas.mask,
+                               partner=meas.partner, share=meas.share, merge_px=meas.merge_px)
 
 
 def segments(n: int, core: int, halo: int) -> list[tuple[int, int, int, int]]:
@@ -303,8 +436,9 @@ def segments(n: int, core: int, halo: int) -> list[tuple[int, int, int, int]]:
 
 
 def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np.ndarray, sigma_px: np.ndarray,
-                  along_px: np.ndarray, mask: np.ndarray, init: State, settings: BatchEstimatorSettings
-                  ) -> dict[str, np.ndarray]:
+                  along_px: np.ndarray, mask: np.ndarray, init: State, settings: BatchEstimatorSettings, *,
+                  partner: np.ndarray | None = None, share: np.ndarray | None = None,
+                  merge_px: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Solve one run of windows (arrays as in :class:`FlightProblem`); states and covariances as numpy.
 
     The run is padded at its end to a multiple of ``pad_windows`` with windows without LEDs or
@@ -329,6 +463,10 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
                    mask=jnp.asarray(ext(mask, False)), points_m=jnp.asarray(points_m, jnp.float64),
                    dt_s=jnp.asarray(dt), anchored=jnp.asarray(ext(np.ones(n, bool), False)),
                    psd_translation=jnp.float64(psd[0]), psd_rotation=jnp.float64(psd[1]))
+    if partner is not None:
+        own = np.broadcast_to(np.arange(mask.shape[1]), (pad,) + mask.shape[1:])
+        prob = prob._replace(partner=jnp.asarray(np.concatenate([partner, own]), jnp.int32),
+                             share=jnp.asarray(ext(share, 0.0)), merge_px=jnp.asarray(ext(merge_px, 0.0)))
     x0 = State(*(jnp.asarray(ext(a), jnp.float64) for a in init))
     sol = solve_batch(camera, x0, prob, settings.solver)
     scale_px, scale_psd = 1.0, np.ones(2)
@@ -350,7 +488,8 @@ def solve_segment(camera: Camera, points_m: np.ndarray, t_us: np.ndarray, uv: np
             break
         scale_px *= np.sqrt(f_m)
         scale_psd = new_psd
-        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m), along_px=prob.along_px * np.sqrt(f_m),
+        merge = None if prob.merge_px is None else prob.merge_px * np.sqrt(f_m)
+        prob = prob._replace(sigma_px=prob.sigma_px * np.sqrt(f_m), along_px=prob.along_px * np.sqrt(f_m), merge_px=merge,
                              psd_translation=jnp.float64(psd[0] * scale_psd[0]),
                              psd_rotation=jnp.float64(psd[1] * scale_psd[1]))
         sol = solve_batch(camera, sol.state, prob, settings.solver)

@@ -94,6 +94,10 @@ def _numpy_residuals(z, x0: State, prob: Problem, f, cx, cy, s: BatchSettings, r
     p = np.einsum("nij,lj->nli", R.as_matrix(), prob.points_m) + t[:, None]
     uv = np.stack([f * p[..., 0] / p[..., 2] + cx, f * p[..., 1] / p[..., 2] + cy], axis=-1)
     cov = prob.sigma_px[..., None, None] ** 2 * np.eye(2) + prob.along_px[..., :, None] * prob.along_px[..., None, :]
+    if prob.partner is not None:  # merged blobs: the share-weighted mean of both LEDs' images
+        other = np.take_along_axis(uv, np.asarray(prob.partner)[..., None], axis=1)
+        uv = (1 - prob.share[..., None]) * uv + prob.share[..., None] * other
+        cov = cov + prob.merge_px[..., :, None] * prob.merge_px[..., None, :]
     W = np.linalg.cholesky(np.linalg.inv(cov)).swapaxes(-1, -2)  # W^T W = cov^-1
     r = np.einsum("nlab,nlb->nla", W, uv - prob.uv)
     r = np.where(prob.mask[..., None], r, 0.0)
@@ -238,3 +242,54 @@ def test_pixel_variance_factor_leaves_out_the_outliers_the_loss_discards(rng):
     f_dirty = float(dirty.chi2_meas / dirty.redundancy_meas)
     # Each discarded outlier would add ~loss_scale^2 = 9 to the chi^2 and ~2 rows to the redundancy.
     assert abs(f_dirty - f_clean) < 0.1 * f_clean, (f_clean, f_dirty)
+
+
+def _with_merged_pairs(rng, prob: Problem) -> Problem:
+    """Half the measurements explained as blobs merged with another LED (random partner, share, noise)."""
+    n, n_led = prob.mask.shape
+    partner = (np.arange(n_led)[None, :] + rng.integers(1, n_led, size=(n, n_led))) % n_led
+    merged = rng.random((n, n_led)) < 0.5
+    partner = np.where(merged, partner, np.arange(n_led)[None, :])
+    share = np.where(merged, rng.uniform(0.1, 0.4, size=(n, n_led)), 0.0)
+    merge = np.where(merged[..., None], rng.normal(scale=0.4, size=(n, n_led, 2)), 0.0)
+    return prob._replace(partner=partner, share=share, merge_px=merge)
+
+
+@pytest.mark.parametrize("loss", ["l2", "cauchy"])
+def test_merged_pair_factor_matches_scipy_least_squares(rng, loss):
+    """The merged-pair prediction (1 - s) u_j + s u_i with a third covariance direction: the same
+    minimum as scipy on the numpy objective, and its Jacobian equal to finite differences."""
+    n, motion = 10, "constant_acceleration"
+    cam, t, R, prob, f = _flight(rng, n)
+    prob = _with_merged_pairs(rng, prob)
+    x0 = _perturbed_init(rng, t, R, 0.02)
+    # The merged pairs' wide noise direction flattens the cost along the line of sight: converge tighter.
+    s = BatchSettings(loss=loss, motion=motion, rel_tol=1e-14)
+    sol = solve_batch(cam, x0, prob, s)
+    cx, cy = (cam.width - 1) / 2, (cam.height - 1) / 2
+    ref = least_squares(_numpy_residuals, _z0(x0, motion), args=(x0, prob, f, cx, cy, s, loss != "l2"),
+                        method="trf", xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=400)
+    zr = ref.x.reshape(n, state_dim(motion))
+    np.testing.assert_allclose(np.asarray(sol.state.t), zr[:, :3], atol=1e-6)
+    ang = (Rotation.from_matrix(np.asarray(sol.state.R)) * Rotation.from_rotvec(zr[:, 3:6]).inv()).magnitude()
+    assert ang.max() < 1e-6
+    assert abs(float(sol.cost) - 2 * ref.cost) <= 1e-8 * max(1.0, 2 * ref.cost)
+    # The residuals at the solution are the merged predictions' (not the LEDs' own images).
+    from evproc.kernels.batch_pose import _meas
+
+    k = int(np.argmax(prob.mask.sum(axis=1) * (prob.partner != np.arange(4)).sum(axis=1)))
+    args = (np.asarray(prob.uv[k]), np.asarray(prob.sigma_px[k]), np.asarray(prob.along_px[k]), np.asarray(prob.mask[k]),
+            POINTS, np.asarray(prob.partner[k]), np.asarray(prob.share[k]), np.asarray(prob.merge_px[k]))
+    tk, Rk = np.asarray(sol.state.t[k]), np.asarray(sol.state.R[k])
+    r0, J = (np.asarray(a) for a in _meas(cam, tk, Rk, args[0], *args[1:4], args[4], *args[5:]))
+    h = 1e-6
+    for c in range(6):
+        d = np.zeros(6)
+        d[c] = h
+        rp = np.asarray(_meas(cam, tk + d[:3], Rotation.from_rotvec(d[3:]).as_matrix() @ Rk, args[0], *args[1:4],
+                              args[4], *args[5:])[0])
+        rm = np.asarray(_meas(cam, tk - d[:3], Rotation.from_rotvec(-d[3:]).as_matrix() @ Rk, args[0], *args[1:4],
+                              args[4], *args[5:])[0])
+        np.testing.assert_allclose(J[..., c], (rp - rm) / (2 * h), rtol=1e-5, atol=1e-6)
+    assert np.any(np.asarray(prob.partner[k])[np.asarray(prob.mask[k])] != np.arange(4)[np.asarray(prob.mask[k])])
+    assert np.all(np.isfinite(r0))

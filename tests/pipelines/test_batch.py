@@ -162,7 +162,8 @@ def test_pixel_noise_grows_where_a_window_saw_the_led_part_of_the_time():
     nev = np.array([1000, 2000, 1000, 500, 1000, 1000, 500])
     blobs = {"t_us": t_us[seen], "led_id": np.zeros(7, np.int64), "n_events": nev,
              "x_px": 100.0 * seen, "y_px": np.full(7, 50.0), "area_px": np.full(7, 30)}
-    _, sigma, along, mask = batch.measurements(t_us, window_us, blobs, np.array([0]), np.array([1000.0]), SETTINGS)
+    meas = batch.measurements(t_us, window_us, blobs, np.array([0]), np.array([1000.0]), SETTINGS)
+    sigma, along, mask = meas.sigma_px, meas.along_px, meas.mask
     floor2 = SETTINGS.pixel_floor_px**2
     stat = np.sqrt(floor2 + 30 / (4 * np.pi * nev))
     np.testing.assert_array_equal(mask[:, 0], np.arange(n) < 7)
@@ -193,3 +194,47 @@ def test_initial_poses_keep_the_majority_branch_of_p3p_roots(rng):
         rows[c][wrong] *= 0.1
     init = batch.initial_states(rows["t_us"], rows, SETTINGS)
     np.testing.assert_allclose(init.t, t, atol=0.05)
+
+
+def test_a_blob_of_two_merged_leds_is_explained_as_both(rng):
+    """A stretch where LED 3's light merges into LED 2's blob: no blob of LED 3, LED 2's centroid
+    a quarter of the way towards it, the blob's tone coherence (snr / n) down to (1 - 1/4)^2 of
+    LED 2's own. The second solve finds the pair (partner, share from the coherence) and the poses
+    there come within twice the error of the same flight with both blobs apart; without it they do not."""
+    n = 150
+    t, R, rows, blobs, model, n_vis = _flight(rng, n)
+    from evproc.kernels.camera import project
+
+    uv = np.asarray(project(model.camera, np.einsum("nij,lj->nli", R, LEDS) + t[:, None])[0])
+    k = np.searchsorted(rows["t_us"], blobs["t_us"])
+    stretch = (k >= 108) & (k < 120)  # windows showing LEDs 2 and 3 only
+    assert np.all(np.isin(blobs["led_id"][stretch], [2, 3]))
+    share = 0.25
+    coherence = 0.6 * (1 + 0.02 * rng.normal(size=k.size))
+    blobs["snr"] = coherence * blobs["n_events"]
+    apart = {c: v.copy() for c, v in blobs.items()}  # the same flight with both LEDs' blobs apart
+    two = stretch & (blobs["led_id"] == 2)
+    sep = uv[k[two], 3] - uv[k[two], 2]
+    blobs["x_px"][two] += share * sep[:, 0]
+    blobs["y_px"][two] += share * sep[:, 1]
+    # The component spans both images; its events are both LEDs', its coherence LED 2's share squared.
+    blobs["area_px"][two] = np.ceil(np.pi * np.sum(sep**2, axis=1)).astype(blobs["area_px"].dtype)
+    blobs["n_events"][two] = np.round(blobs["n_events"][two] / (1 - share)).astype(blobs["n_events"].dtype)
+    blobs["snr"][two] = 0.6 * (1 - share) ** 2 * blobs["n_events"][two]
+    blobs = {c: v[~(stretch & (blobs["led_id"] == 3))] for c, v in blobs.items()}
+    err = {}
+    for key, merged, data in (("apart", False, apart), (False, False, blobs), (True, True, blobs)):
+        settings = replace(SETTINGS, merged_blobs=merged)
+        out = estimate_batch(dict(rows), data, model=model, step_us=STEP_US, settings=settings)
+        at = np.isin(out["t_us"], rows["t_us"][108:120])
+        est = np.stack([out["x_m"], out["y_m"], out["z_m"]], axis=1)[at]
+        err[key] = np.median(np.linalg.norm(est - t[108:120], axis=1))
+    prob = batch.build_problem(rows, blobs, model.led_ids, model.led_freqs_hz, SETTINGS)
+    sol, _ = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=SETTINGS)
+    again = batch.with_merged_blobs(prob, rows, blobs, model.led_ids, model.led_freqs_hz,
+                                    batch.predicted_images(model.camera, LEDS, sol), SETTINGS)
+    assert np.all(again.partner[108:120, 2] == 3)
+    np.testing.assert_allclose(again.share[108:120, 2], share, atol=0.03)
+    assert np.all(again.partner[:100] == np.arange(4))  # blobs seen apart stay single
+    # One blob for two LEDs carries less than two blobs apart: 1.5x their error here, 8x without the pair.
+    assert err[True] < 2 * err["apart"] and err[False] > 3 * err[True], err
