@@ -16,17 +16,22 @@ both estimators report; visibility.csv):
 - time: the whole ``evproc run`` of the window estimator (the anchor, same run) and the batch
   estimation on top of it, on its first call in the process and warm.
 
+``--reuse`` takes the per-window results of an earlier run in ``--out`` (its kept chunks) instead
+of running ``evproc run`` again, so an estimator variant costs seconds (no run time then);
+``--no-merged-blobs`` solves without the merged-LED-blob pass (``batch.merged_blobs``).
+
 ``--cli`` instead times ``evproc run --estimator window`` and ``--estimator batch`` as separate
 processes on the same flight (wall and CPU-s of each, alternating, ``--repeat`` times), the cost
 goal's measure (at most +25 % on a 20 s flight).
 
-Usage: python bench/batch.py [--duration 5] [--seed 3] [--range 6] [--lens both] [--out DIR]
+Usage: python bench/batch.py [--duration 5] [--seed 3] [--range 6] [--lens both] [--out DIR] [--reuse]
        python bench/batch.py --cli --duration 20 --lens pinhole --out DIR
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import resource
 import subprocess
@@ -107,18 +112,24 @@ def _simulated(lens: str, duration_s: float, seed: int, range_m: float, root: Pa
     return sim
 
 
-def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path) -> None:
+def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *, reuse: bool = False,
+          merged_blobs: bool = True) -> None:
     sim = _simulated(lens, duration_s, seed, range_m, root)
     out = sim.with_name(sim.name[:-4] + "-run")
     config = RunConfig(output=out, camera=sim / "camchain.yaml", pipeline="constellation",
                        recording=sim / "recording.zarr", marker=sim / "marker.yaml", overwrite=True,
                        estimator="window", schedule=ScheduleSettings(n_workers=0, progress=False),
                        outputs=OutputSettings(keep_chunks=True))
-    t0 = time.perf_counter()
-    ran = run(config=config, log=lambda m: None)
-    run_s = time.perf_counter() - t0
+    config = dataclasses.replace(config, batch=dataclasses.replace(config.batch, merged_blobs=merged_blobs))
+    chunks = sorted((out / "chunks").glob("chunk-*.npz"))
+    if reuse and chunks:
+        run_s = float("nan")
+    else:
+        t0 = time.perf_counter()
+        chunks = run(config=config, log=lambda m: None).schedule.paths
+        run_s = time.perf_counter() - t0
     task, _, step_us, _ = build_task(config)
-    poses, blobs = split_table(merge_tables(ran.schedule.paths))
+    poses, blobs = split_table(merge_tables(chunks))
     window = _postprocess(dict(poses), config)
     times = []
     for _ in range(2):
@@ -181,6 +192,8 @@ def main() -> None:
     ap.add_argument("--cli", action="store_true", help="time evproc run with each estimator instead")
     ap.add_argument("--repeat", type=int, default=2, help="runs of each estimator with --cli")
     ap.add_argument("--out", type=Path, help="work folder (default: a temporary one)")
+    ap.add_argument("--reuse", action="store_true", help="reuse an earlier run's kept chunks in --out")
+    ap.add_argument("--no-merged-blobs", action="store_true", help="solve without the merged-LED-blob pass")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
@@ -188,7 +201,8 @@ def main() -> None:
             if args.cli:
                 cli_cost(lens, args.duration, args.seed, args.range, root, args.repeat)
             else:
-                bench(lens, args.duration, args.seed, args.range, root)
+                bench(lens, args.duration, args.seed, args.range, root, reuse=args.reuse,
+                      merged_blobs=not args.no_merged_blobs)
 
 
 if __name__ == "__main__":

@@ -83,9 +83,10 @@ class BatchSettings:
     """Weak prior of each acceleration on its initial value (constant acceleration), m/s^2."""
     anchor_radps2: float = 100.0
     """Weak prior of each angular acceleration on its initial value (constant acceleration), rad/s^2."""
-    max_iterations: int = 200
-    """Levenberg-Marquardt iterations at most (the loop stops at ``rel_tol`` first: 17-34 on the
-    bench flights, 40-140 on a weakly observed 2-LED stretch of the 18-D problem), iterations."""
+    max_iterations: int = 30
+    """Levenberg-Marquardt iterations at most, iterations (17-28 meet ``rel_tol`` on the 5 s bench
+    flights; a 20 s flight meets it in neither 30 nor 200, and 200 cost 4.7 instead of 0.9 CPU-s:
+    bench/RESULTS.md, issue 17)."""
     rel_tol: float = 1e-10
     """Stop when an accepted step lowers the cost by less than this fraction, 1."""
     initial_damping: float = 1e-4

@@ -264,7 +264,7 @@ def test_merged_pair_factor_matches_scipy_least_squares(rng, loss):
     prob = _with_merged_pairs(rng, prob)
     x0 = _perturbed_init(rng, t, R, 0.02)
     # The merged pairs' wide noise direction flattens the cost along the line of sight: converge tighter.
-    s = BatchSettings(loss=loss, motion=motion, rel_tol=1e-14)
+    s = BatchSettings(loss=loss, motion=motion, rel_tol=1e-14, max_iterations=200)
     sol = solve_batch(cam, x0, prob, s)
     cx, cy = (cam.width - 1) / 2, (cam.height - 1) / 2
     ref = least_squares(_numpy_residuals, _z0(x0, motion), args=(x0, prob, f, cx, cy, s, loss != "l2"),
