@@ -42,6 +42,10 @@ class CountSettings:
     """Capacity of the active-pixel list; more active pixels set the overflow flag."""
     frame_binary: bool = False
     """Count each pixel at most once per bin of gcd(window_us, step_us) us (the papers' binary frames)."""
+    frame_runs: bool = False
+    """With ``frame_binary``: count a pixel's bin only where its previous bin had no event (of that
+    polarity count), so a run of consecutive frames with events is one count: one change of the
+    pixel, whose events may straddle a frame boundary (the window's first bin counts if it has any)."""
 
     def __post_init__(self) -> None:
         for name in ("width", "height", "window_us", "step_us", "n_windows", "max_pixels"):
@@ -51,10 +55,11 @@ class CountSettings:
     @staticmethod
     def from_frames(width: int, height: int, *, frame_us: int = 4_000, window_frames: int = 20,
                     step_frames: int = 1, n_windows: int = 1, max_pixels: int = 65_536,
-                    frame_binary: bool = True) -> "CountSettings":
+                    frame_binary: bool = True, frame_runs: bool = False) -> "CountSettings":
         """The papers' layout: ``window_frames`` binary frames of ``frame_us`` per window."""
         return CountSettings(width, height, window_us=frame_us * window_frames, step_us=frame_us * step_frames,
-                             n_windows=n_windows, max_pixels=max_pixels, frame_binary=frame_binary)
+                             n_windows=n_windows, max_pixels=max_pixels, frame_binary=frame_binary,
+                             frame_runs=frame_runs)
 
     @property
     def bin_us(self) -> int:
@@ -213,8 +218,9 @@ def _count_windows(chunk: EventChunk, settings: CountSettings) -> tuple[SparseCo
     if s.frame_binary:
         per_bin_all, per_bin_on, per_bin_off = ((a > 0).astype(jnp.int32)
                                                 for a in (per_bin_all, per_bin_on, per_bin_off))
-    on_w, off_w = _window_sums(per_bin_on, s), _window_sums(per_bin_off, s)
-    counts = SparseCounts(ids, n_active, on_w, off_w, _window_sums(per_bin_all, s), n_active > P, s.width, s.height)
+    sums = _run_sums if s.frame_binary and s.frame_runs else _window_sums
+    on_w, off_w = sums(per_bin_on, s), sums(per_bin_off, s)
+    counts = SparseCounts(ids, n_active, on_w, off_w, sums(per_bin_all, s), n_active > P, s.width, s.height)
     return counts, slot
 
 
@@ -228,6 +234,14 @@ def _window_sums(per_bin: jax.Array, s: CountSettings) -> jax.Array:
     csum = jnp.concatenate([jnp.zeros_like(per_bin[:1]), jnp.cumsum(per_bin, axis=0, dtype=per_bin.dtype)], axis=0)
     start = jnp.arange(s.n_windows) * b
     return csum[start + a] - csum[start]
+
+
+def _run_sums(active: jax.Array, s: CountSettings) -> jax.Array:
+    """(n_bins, P) 0/1 -> (n_windows, P): runs of consecutive set bins within each window, i.e. its
+    set bins whose previous bin is unset, the window's first bin counted when set."""
+    onset = active - jnp.concatenate([jnp.zeros_like(active[:1]), jnp.minimum(active[:-1], active[1:])], axis=0)
+    first = jnp.arange(s.n_windows) * (s.step_us // s.bin_us)
+    return _window_sums(onset, s) + active[first] - onset[first]
 
 
 def dense_counts(counts: jax.Array, pixel_ids: jax.Array, width: int, height: int) -> jax.Array:

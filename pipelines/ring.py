@@ -223,7 +223,8 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
     none = WindowRing(None, [])
     chunk = pad_events(ev.t - t0_us, ev.x, ev.y, ev.p, min_size=s.min_bucket_events)
     counts = count_windows(chunk, CountSettings.from_frames(w, h, frame_us=s.frame_us, window_frames=s.window_frames,
-                                                            n_windows=1, max_pixels=s.max_pixels, frame_binary=True))
+                                                            n_windows=1, max_pixels=s.max_pixels, frame_binary=True,
+                                                            frame_runs=s.frame_runs))
     passed = band_pass(counts.both[0], window_us, BandpassSettings(f_lo_hz=s.f_lo_hz, f_hi_hz=s.f_hi_hz))
     passed = passed & counts.valid
     # Pixel veto: a band-passed pixel whose own burst intervals give a steady frequency off the

@@ -18,7 +18,8 @@ measured again at event resolution, and the survivors are scored as rings:
    its events in ring-frequency components;
 3. shape (``kernels.ring_score``): an ellipse fitted to the group's pixels must fit them (RMS
    Sampson distance over the major semi-axis), be hollow (few band-passed pixels inside the
-   ellipse shrunk to ``hollow_radius``; checked when the minor semi-axis is at least
+   ellipse shrunk to ``hollow_radius``, or to half the hole the band's own thickness leaves
+   where that is smaller; checked when the minor semi-axis is at least
    ``min_hollow_px`` and ``min_hollow_aspect`` of the major one, where a hole can show) and fill most angular sectors, and its size must
    put the ring of the known diameter between ``min_range_m`` and ``max_range_m``;
 4. the ring is the valid candidate with the most events (or the one nearest the previous window's
@@ -147,9 +148,18 @@ def shape_ok(xy: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: f
         return False
     if minor < s.min_hollow_px or minor < s.min_hollow_aspect * major:
         return True
+    # The hole of a band of pixel thickness t (its pixels over the ellipse's perimeter, Ramanujan's
+    # approximation) reaches 1 - t / (2 minor) of the ellipse's size along the minor axis; the test
+    # looks within half of that (the fitted centre moves where the body hides part of the band), at
+    # most hollow_radius. A solid blob (fit ~0.7 of its radius, t ~ minor) still fills what is tested.
+    ecc = ((major - minor) / (major + minor)) ** 2
+    perimeter = np.pi * (major + minor) * (1 + 3 * ecc / (10 + np.sqrt(4 - 3 * ecc)))
+    shrink = min(s.hollow_radius, 0.5 * (1.0 - 0.5 * len(xy) / perimeter / minor))
+    if not shrink > 0:
+        return False
     # The pixels of the shrunk ellipse's bounding box, padded to a bucket (a few compiled sizes).
     cx, cy = (float(c) for c in np.asarray(sh.centre))
-    r = s.hollow_radius * major
+    r = shrink * major
     h, w = passed.shape
     x0, x1 = max(int(np.floor(cx - r)), 0), min(int(np.ceil(cx + r)), w - 1)
     y0, y1 = max(int(np.floor(cy - r)), 0), min(int(np.ceil(cy + r)), h - 1)
@@ -162,7 +172,7 @@ def shape_ok(xy: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: f
     grid[:n, 0], grid[:n, 1] = gx.ravel(), gy.ravel()
     is_set = np.zeros(g, bool)
     is_set[:n] = passed[y0:y1 + 1, x0:x1 + 1].ravel()
-    cover = float(inner_coverage(jnp.asarray(grid), jnp.asarray(is_set), jnp.arange(g) < n, conic, s.hollow_radius))
+    cover = float(inner_coverage(jnp.asarray(grid), jnp.asarray(is_set), jnp.arange(g) < n, conic, shrink))
     return np.isfinite(cover) and cover <= s.max_hollow_fill
 
 

@@ -43,6 +43,12 @@ class RingSettings:
     """Lowest blink rate passed, Hz (papers' lower threshold around the 40 Hz ring)."""
     f_hi_hz: float = 55.0
     """Highest blink rate passed, Hz."""
+    frame_runs: bool = False
+    """Band-pass count n: the runs of consecutive binary frames with events (the times the pixel
+    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames. A bright ring's edge
+    lasts 2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted twice, a far
+    ring's pixels measure 60-90 Hz, out of the band. Off by default: with it a near ring's band takes
+    in pixels whose stray events split its component's bursts (bench/RESULTS.md, 2026-12-18)."""
     median_px: int = 0
     """Median filter side, px (0 skips; papers: median then dilation, 3). Off by default: it erases the
     1-2 px wide image of a far ring, and the candidates' event-time frequency rejects what it removed."""
@@ -121,7 +127,8 @@ class RingSettings:
     """Pixel quantisation and blur allowed on top of max_fit_residual (residual <= max_fit_residual +
     fit_blur_px / semi-major axis: a far ring of 20 pixels fits no better), px."""
     hollow_radius: float = 0.4
-    """Hollow test: the ellipse shrunk to this fraction of its size is the ring's hole, 1."""
+    """Hollow test: the ellipse shrunk to this fraction of its size is the ring's hole (less where the
+    band's thickness leaves a smaller one: half of that), 1."""
     max_hollow_fill: float = 0.25
     """Largest fraction of band-passed pixels in the hole (a solid blob fills ~all of it), 1."""
     min_hollow_px: float = 4.0

@@ -38,7 +38,12 @@ def brute_counts(t, x, y, p, s: CountSettings):
                 m = sel if pol is None else sel & (p == pol)
                 seen = np.zeros((s.n_bins, s.height, s.width), bool)
                 seen[t[m] // g, y[m], x[m]] = True
-                out[k, c] = seen.sum(axis=0)
+                if s.frame_runs:
+                    # Runs of consecutive set bins inside the window (its first bin has no predecessor).
+                    w = seen[t0 // g: (t0 + s.window_us) // g]
+                    out[k, c] = w[0] + (w[1:] & ~w[:-1]).sum(axis=0)
+                else:
+                    out[k, c] = seen.sum(axis=0)
         else:
             for pol, c in ((1, 0), (0, 1)):
                 m = sel & (p == pol)
@@ -68,12 +73,13 @@ def test_pad_events_masks_padding_and_rejects_bad_input():
         pad_events(np.zeros(10), np.zeros(10), np.zeros(10), np.zeros(10), size=4)
 
 
-@pytest.mark.parametrize("window_us,step_us,n_windows,binary", [
-    (1000, 1000, 3, False), (2500, 1000, 4, False), (3000, 1200, 5, True), (700, 300, 6, False)])
+@pytest.mark.parametrize("window_us,step_us,n_windows,binary,runs", [
+    (1000, 1000, 3, False, False), (2500, 1000, 4, False, False), (3000, 1200, 5, True, False),
+    (700, 300, 6, False, False), (3000, 1200, 5, True, True), (4000, 400, 7, True, True)])
 @pytest.mark.parametrize("width, height", [(23, 17), (97, 41)])  # > and < 2 events per pixel
-def test_count_windows_matches_brute_force(rng, window_us, step_us, n_windows, binary, width, height):
+def test_count_windows_matches_brute_force(rng, window_us, step_us, n_windows, binary, runs, width, height):
     s = CountSettings(width, height, window_us=window_us, step_us=step_us, n_windows=n_windows,
-                      max_pixels=width * height, frame_binary=binary)
+                      max_pixels=width * height, frame_binary=binary, frame_runs=runs)
     t, x, y, p = random_events(rng, 3000, width, height, s.span_us + 500, n_hot=1)
     res = count_windows(pad_events(t, x, y, p), s)
     ref = brute_counts(t, x, y, p, s)
@@ -178,3 +184,18 @@ def test_bad_chunk_raises():
         count_windows(bad, CountSettings(4, 4))
     with pytest.raises(ValueError, match="window_us must be > 0"):
         CountSettings(4, 4, window_us=0)
+
+
+def test_frame_runs_count_an_edge_that_straddles_a_frame_once():
+    """A 40 Hz pixel whose edges last 3 ms: four of its seven edges straddle a 4 ms frame boundary, so
+    they set 10 of the 20 frames (the papers' rate N n / 2W = 62.5 Hz, out of a 30-55 Hz band); as
+    runs of frames the seven edges count 7 (43.75 Hz)."""
+    edges = np.arange(0, 80_000, 12_500) + 2_500
+    t = np.concatenate([edges + d for d in range(0, 3000, 300)])
+    p = np.tile(np.arange(edges.size) % 2 == 0, 10).astype(int)
+    o = np.argsort(t, kind="stable")
+    chunk = pad_events(t[o], np.full(t.size, 1), np.full(t.size, 2), p[o])
+    frames = count_windows(chunk, CountSettings.from_frames(4, 4, n_windows=1))
+    runs = count_windows(chunk, CountSettings.from_frames(4, 4, n_windows=1, frame_runs=True))
+    assert int(frames.both[0, 0]) == 10 and int(runs.both[0, 0]) == edges.size == 7
+    assert int(runs.on[0, 0]) == 4 and int(runs.off[0, 0]) == 3

@@ -153,3 +153,27 @@ def test_the_tracked_ring_is_kept_over_a_larger_look_alike(rng):
     # Off the gate (the previous ring was elsewhere): back to the one with most events.
     lost = find_ring(ev, 0, RingSettings(), _model(), previous_xy=np.array([300.0, 30.0]))
     assert abs(lost.ring.centroid_xy[0] - 225) < 3
+
+
+@pytest.mark.parametrize("width_px, is_ring", [(5.2, True), (5.6, True), (9.0, False)])
+def test_a_thick_ring_with_a_small_hole_is_a_ring_and_a_filled_one_is_not(rng, width_px, is_ring):
+    """A band whose half-width is 65-70 % of the minor semi-axis (8 px) leaves a hole of 0.30-0.35 of
+    the ellipse's size along the minor axis (a near ring's band, widened by the dots and the motion):
+    the hollow test looked out to 0.4 and found the band there. It now looks within half the hole the
+    band's own thickness leaves; a band wider than the minor semi-axis leaves none and is no ring."""
+    ev = _events(rng, _square(rng, _ring(160, 120, 36, 8, width=width_px), 40.0))
+    found = find_ring(ev, 0, RingSettings(), _model())
+    assert (_at(found.candidates, 160, 120).verdict == RING) is is_ring
+    assert (found.ring is not None) is is_ring
+
+
+def test_a_ring_whose_edges_straddle_frames_passes_the_band_as_runs_of_frames(rng):
+    """A bright ring's edge lasts ~3 ms (10 events per pixel); starting 2.5 ms into a 4 ms frame, most
+    edges set two frames, so the papers' frame count puts its pixels above 55 Hz and nothing passes
+    (the far ring of the steep e2e scene: 10-15 frames of 20). Counted as runs of frames
+    (``frame_runs``), each edge is one change of the pixel and the ring is found at 40 Hz."""
+    ev = _events(rng, _square(rng, _ring(160, 120, 20, 6, width=1.0), 40.0, phase=0.2, per_edge=10))
+    assert find_ring(ev, 0, RingSettings(frame_runs=False), _model()).ring is None
+    found = find_ring(ev, 0, RingSettings(frame_runs=True), _model())
+    assert found.ring is not None and abs(found.candidates[found.ring_index].freq_hz - 40.0) < 0.4
+    np.testing.assert_allclose(found.ring.centroid_xy, [160, 120], atol=1.5)
