@@ -19,9 +19,9 @@ measured again at event resolution, and the survivors are scored as rings:
 3. shape (``kernels.ring_score``): an ellipse fitted to the group's pixels must fit them (RMS
    Sampson distance over the major semi-axis), be hollow (few band-passed pixels inside the
    ellipse shrunk to ``hollow_radius``, or to half the hole the band's own thickness leaves
-   where that is smaller; checked when the minor semi-axis is at least
-   ``min_hollow_px`` and ``min_hollow_aspect`` of the major one, where a hole can show) and fill most angular sectors, and its size must
-   put the ring of the known diameter between ``min_range_m`` and ``max_range_m``;
+   where that is smaller; checked when the minor semi-axis is at least ``min_hollow_px`` and
+   ``min_hollow_aspect`` of the major one, where a hole can show) and fill most angular sectors,
+   and its size must put the ring of the known diameter between ``min_range_m`` and ``max_range_m``;
 4. the ring is the valid candidate with the most events (or the one nearest the previous window's
    ring, within ``track_gate_px``). If its ellipse centre lies on a
    rejected component (e.g. the ring passes over a lamp), the window gives no ring: its pixels
