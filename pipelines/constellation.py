@@ -140,54 +140,67 @@ def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, pref
     holds (band_tolerance < 1), so it is never labelled: its events only ever reach seg = 0 and
     a count weight of an unkept pixel, and dropping them changes no output.
 
-    The per pixel-polarity counts go to a uint16 table: half the cache footprint of int32 (an
-    EVK4 table is 3.7 MB, and two workers' tables fit a shared 8 MB L3). A count of 2**16 or more
-    would wrap; the table's sum then falls short of the events counted, and only then (a hot
-    pixel with >= 65 536 events in one window) is the window counted again in int32.
+    Both counts of a pixel share one uint32 entry (OFF in the low 16 bits, ON in the high 16):
+    one scatter-add per event (1 or 2**16), and each event's pixel decided from one gathered
+    entry, so no full-sensor boolean table is built (an EVK4 table is 3.7 MB, as the uint16
+    (pixel, polarity) table before it). A count of 2**16 or more wraps (an OFF count into the ON
+    half, an ON count out of the entry); either makes the table's sum fall short of the events
+    counted, and only then (a hot pixel with >= 65 536 events of one polarity in one window) is
+    the window counted again in int32, saturated at 2**16 - 1 into the same packing (a saturated
+    count passes as the true count does, since min_samples < 2**16 - 1).
 
     Events are counted and looked up in ceil(n / FILTER_BLOCK) blocks (a loop with a trip count
     known only at run time): entries past n are never read, whatever they hold, and one program
     serves every window up to the capacity C (one per power of two, see :func:`_filter_capacity`).
 
     Returns ``(keep (C,) bool, n_pixels () int32)``: the pixels that can pass (``prefilter``) or
-    that have events (not ``prefilter``), each a full-sensor pass, so only the one needed is made.
+    that have events (not ``prefilter``).
     """
+    if not 0 < min_samples < 0xFFFF:
+        raise ValueError(f"min_samples must be in [1, 65534], got {min_samples}")
     n_pix = width * height
     block = min(FILTER_BLOCK, x.shape[0])
     n_blocks = (n + block - 1) // block
 
-    def keys(i):
-        """(inside (B,) bool, pixel (B,) int32, key (B,) int32) of block i."""
+    def pixels(i):
+        """(inside (B,) bool, pixel (B,) int32 (n_pix outside), on (B,) bool) of block i."""
         sl = [jax.lax.dynamic_slice_in_dim(a, i * block, block) for a in (x, y, p)]
         xi, yi = sl[0].astype(jnp.int32), sl[1].astype(jnp.int32)
         inside = (i * block + jnp.arange(block) < n) & (xi < width) & (yi < height)
-        pix = jnp.where(inside, yi * width + xi, n_pix)
-        return inside, pix, pix * 2 + (sl[2] != 0).astype(jnp.int32)
+        return inside, jnp.where(inside, yi * width + xi, n_pix), sl[2] != 0
 
-    def passing(dtype):
-        def count(i, carry):
-            cnt, n_in = carry
-            inside, _, key = keys(i)
-            return (scatter_1d(cnt, key, jnp.ones((), dtype), op="add"),
-                    n_in + jnp.sum(inside, dtype=jnp.int32))
+    def passes(entry):
+        """Whether the pixels of packed uint32 entries can pass (or have events)."""
+        if not prefilter:
+            return entry > 0
+        c_off, c_on = (entry & 0xFFFF).astype(jnp.int32), (entry >> 16).astype(jnp.int32)
+        return jnp.maximum(c_off - 1, 0) + jnp.maximum(c_on - 1, 0) >= min_samples
 
-        cnt, n_in = jax.lax.fori_loop(0, n_blocks, count, (jnp.zeros(2 * n_pix, dtype), jnp.zeros((), jnp.int32)))
-        cnt = cnt.reshape(n_pix, 2)
-        c_off, c_on = cnt[:, 0].astype(jnp.int32), cnt[:, 1].astype(jnp.int32)
-        if prefilter:
-            can = jnp.maximum(c_off - 1, 0) + jnp.maximum(c_on - 1, 0) >= min_samples
-        else:
-            can = c_off + c_on > 0
-        return can, jnp.sum(cnt, dtype=jnp.int32), n_in
+    def packed(i, carry):
+        table, n_in = carry
+        inside, pix, on = pixels(i)
+        step = jnp.where(on, jnp.uint32(1 << 16), jnp.uint32(1))
+        return scatter_1d(table, pix, step, op="add"), n_in + jnp.sum(inside, dtype=jnp.int32)
 
-    can, counted, n_in = passing(jnp.uint16)
-    can = jax.lax.cond(counted != n_in, lambda: passing(jnp.int32)[0], lambda: can)
-    n_pixels = jnp.sum(can, dtype=jnp.int32)
+    def wide():
+        def count(i, cnt):
+            _, pix, on = pixels(i)
+            return scatter_1d(cnt, jnp.where(pix < n_pix, pix * 2 + on, 2 * n_pix), jnp.ones((), jnp.int32), op="add")
+
+        cnt = jax.lax.fori_loop(0, n_blocks, count, jnp.zeros(2 * n_pix, jnp.int32)).reshape(n_pix, 2)
+        c_off, c_on = (jnp.minimum(cnt[:, k], 0xFFFF).astype(jnp.uint32) for k in (0, 1))
+        table = c_off | (c_on << 16)
+        return table, jnp.sum(passes(table), dtype=jnp.int32)
+
+    table, n_in = jax.lax.fori_loop(0, n_blocks, packed, (jnp.zeros(n_pix, jnp.uint32), jnp.zeros((), jnp.int32)))
+    # One pass over the table for both sums (sibling reductions of one input).
+    counted = jnp.sum((table & 0xFFFF) + (table >> 16), dtype=jnp.int32)
+    narrow = (table, jnp.sum(passes(table), dtype=jnp.int32))
+    table, n_pixels = jax.lax.cond(counted != n_in, wide, lambda: narrow)
 
     def look_up(i, keep):
-        inside, pix, _ = keys(i)
-        if prefilter:
-            inside &= gather_1d(can, jnp.minimum(pix, n_pix - 1))
+        inside, pix, _ = pixels(i)
+        inside &= passes(gather_1d(table, jnp.minimum(pix, n_pix - 1)))
         return jax.lax.dynamic_update_slice_in_dim(keep, inside, i * block, 0)
 
     return jax.lax.fori_loop(0, n_blocks, look_up, jnp.zeros(x.shape[0], bool)), n_pixels

@@ -66,16 +66,18 @@ def test_filter_matches_literal_reference(rng, min_periods):
     assert 0 < keep.sum() < len(ev)
 
 
+@pytest.mark.parametrize("polarity", [0, 1])
 @pytest.mark.parametrize("hot", [65_536, 65_537, 131_073])
-def test_filter_exact_when_a_hot_pixel_wraps_the_small_counters(rng, hot):
-    """A pixel with >= 2**16 events of one polarity in a window wraps the uint16 table; the count
-    check must notice and count again in int32 (here the hot pixel would otherwise read 0, 1 or 1)."""
+def test_filter_exact_when_a_hot_pixel_wraps_the_small_counters(rng, hot, polarity):
+    """A pixel with >= 2**16 events of one polarity in a window wraps its 16-bit count (an ON count
+    out of the packed entry, an OFF count into its ON half); the count check must notice and count
+    again in int32 (here the hot pixel would otherwise read 0, 1 or 1 events of that polarity)."""
     width, height = 40, 30
     base = _near_threshold_events(rng, 400, width, height, 20_000)
     t = np.concatenate([base.t, np.sort(rng.integers(0, 20_000, hot))])
     x = np.concatenate([base.x, np.full(hot, 7)])
     y = np.concatenate([base.y, np.full(hot, 5)])
-    p = np.concatenate([base.p, np.ones(hot, base.p.dtype)])
+    p = np.concatenate([base.p, np.full(hot, polarity, base.p.dtype)])
     order = np.argsort(t, kind="stable")
     ev = Events.from_arrays(t[order], x[order], y[order], p[order])
     keep, n_can, n_active = _reference_keep(ev, width, height, 3)
