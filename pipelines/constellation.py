@@ -74,6 +74,9 @@ def validate(settings: ConstellationSettings, model: ConstellationModel) -> None
     if not 0 < s.band_tolerance < 1:
         # 0 Hz (no frequency) must lie outside every LED band, or every active pixel would pass.
         raise PipelineError(f"constellation.band_tolerance must be in (0, 1), got {s.band_tolerance!r}")
+    if not isinstance(s.min_periods, int) or not 0 <= s.min_periods < 0xFFFF:
+        # The pre-filter's 16-bit counts (saturated on a recount) decide min_periods samples exactly below that.
+        raise PipelineError(f"constellation.min_periods must be an integer in [0, 65534], got {s.min_periods!r}")
     if len(model.led_ids) < 3:
         raise PipelineError(f"constellation: the marker has {len(model.led_ids)} LEDs; a pose needs >= 3")
     f = np.sort(model.led_freqs_hz)

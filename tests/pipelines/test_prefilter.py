@@ -136,6 +136,10 @@ def test_band_tolerance_must_exclude_zero_hz():
                                led_freqs_hz=np.array([1000.0, 2000.0, 4000.0]))
     with pytest.raises(PipelineError, match="band_tolerance"):
         validate(ConstellationSettings(band_tolerance=1.0), model)
+    # min_periods past the pre-filter's 16-bit counts, in a window long enough for that many periods.
+    with pytest.raises(PipelineError, match="min_periods must be an integer"):
+        validate(ConstellationSettings(min_periods=65_535, window_us=100_000_000), model)
+    validate(ConstellationSettings(min_periods=5), model)
 
 
 @pytest.fixture(scope="module")
