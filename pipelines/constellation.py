@@ -196,7 +196,7 @@ def _pixel_filter(x, y, p, n, *, width: int, height: int, min_samples: int, pref
         return table, jnp.sum(passes(table), dtype=jnp.int32)
 
     table, n_in = jax.lax.fori_loop(0, n_blocks, packed, (jnp.zeros(n_pix, jnp.uint32), jnp.zeros((), jnp.int32)))
-    # One pass over the table for both sums (sibling reductions of one input).
+    # The two sums over the table (as one int64 reduction they were no faster: bench/RESULTS.md).
     counted = jnp.sum((table & 0xFFFF) + (table >> 16), dtype=jnp.int32)
     narrow = (table, jnp.sum(passes(table), dtype=jnp.int32))
     table, n_pixels = jax.lax.cond(counted != n_in, wide, lambda: narrow)
