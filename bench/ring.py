@@ -45,9 +45,10 @@ from evproc.sim.scenes import make_scene, ring_leds_marker
 from evproc.store import open_store
 
 BASE_COMMIT = "c0ff1eb"
-PREVIOUS = {"motion_compensation": False, "papers_bearing": False, "conic_scale": "plane"}
+PREVIOUS = {"motion_compensation": False, "papers_bearing": False, "conic_scale": "plane", "papers_key_points": "tips"}
 """Today's settings without the corrections of 2026-12-17 evening (the ring image of the band-passed
-pixels over the whole window, the papers' eq. (8) direction, the conic's plane-cut scale)."""
+pixels over the whole window, the papers' eq. (8) direction, the conic's plane-cut scale, the papers'
+key points from the extreme pixels in every window)."""
 REPO = Path(__file__).resolve().parents[1]
 
 

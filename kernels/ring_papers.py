@@ -11,6 +11,10 @@ localization part is also the method of ``ring-marker-localization``):
     tan(r) = (Y_R - Y_L) / (X_R - X_L)                                 (9)
     tan(p) = (Y_T - Y_B) / (X_R - X_L) - tan(theta)                    (14)
     Y_T - Y_B = (1 - tan^2(r) / 2) (Y'_T - Y'_B)   (chord at X = X_O, with roll)   (15)
+With ``major_axis`` the key points L, R are the terminals of the ellipse's major axis (Sec. IV-C,
+Fig. 6 (c), the points of (9)) and (7) takes half their distance, |X_O - X_R| sqrt(1 + tan^2 r) =
+|X_O - X_R| / cos r with r of (9): (7) in the image rotated by the roll, where the ellipse is the
+horizontal one (3)-(7) assume.
 Image coordinates are the papers': X right and Y UP, both relative to the image centre (px); the
 helpers take OpenCV pixels (u right, v down) and convert. (7) is evaluated in the algebraically equal
 form rho = D/2 / |X_O - X_R| * sqrt(X_O^2 + f^2), f = L / (2 tan(HFOV/2)) (eq. (4)), which stays
@@ -57,8 +61,10 @@ def papers_ring_pose(
     vfov_rad: float,
     diameter_m: float,
     roll_correction: bool = False,
+    major_axis: bool = False,
 ) -> PapersRingPose:
-    """The papers' eq. (1)-(15) from key points; ``roll_correction`` applies (15) to a chord at X_O."""
+    """The papers' eq. (1)-(15) from key points; ``roll_correction`` applies (15) to a chord at X_O;
+    ``major_axis``: L, R are the major axis's terminals, (7) takes their distance (module docstring)."""
     cu = (width_px - 1) / 2
     cv = (height_px - 1) / 2
     X_L, X_R = kp.u_left - cu, kp.u_right - cu
@@ -71,11 +77,14 @@ def papers_ring_pose(
     tan_phi = 2 * X_O * tan_hf / width_px  # (5)
     tan_theta = 2 * Y_O * tan_vf / height_px  # (6)
     f = width_px / (2 * tan_hf)  # (4)
-    rho = diameter_m / 2 / jnp.abs(X_O - X_R) * jnp.sqrt(X_O * X_O + f * f)  # (7), see module docstring
+    tan_r = (Y_R - Y_L) / (X_R - X_L)  # (9)
+    half = jnp.abs(X_O - X_R)
+    if major_axis:
+        half = half * jnp.sqrt(1 + tan_r * tan_r)  # (7) in the image rotated by the roll r of (9)
+    rho = diameter_m / 2 / half * jnp.sqrt(X_O * X_O + f * f)  # (7), see module docstring
     phi = jnp.arctan(tan_phi)
     theta = jnp.arctan(tan_theta)
     xyz = jnp.stack([rho * jnp.sin(phi) * jnp.cos(theta), rho * jnp.sin(phi) * jnp.sin(theta), rho * jnp.cos(phi)], -1)
-    tan_r = (Y_R - Y_L) / (X_R - X_L)  # (9)
     chord = Y_T - Y_B
     if roll_correction:
         chord = (1 - tan_r * tan_r / 2) * chord  # (15)

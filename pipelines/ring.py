@@ -93,6 +93,8 @@ def validate(settings: RingSettings, model: RingModel) -> None:
         raise PipelineError(f"ring.prior_normal_cam must be a non-zero 3-vector, got {s.prior_normal_cam!r}")
     if s.method not in ("conic", "papers"):
         raise PipelineError(f"ring.method must be 'conic' or 'papers', got {s.method!r}")
+    if s.papers_key_points not in ("auto", "tips"):
+        raise PipelineError(f"ring.papers_key_points must be 'auto' or 'tips', got {s.papers_key_points!r}")
     if s.conic_scale not in ("auto", "tips", "plane"):
         raise PipelineError(f"ring.conic_scale must be 'auto', 'tips' or 'plane', got {s.conic_scale!r}")
     if not s.min_compensated_edges > 0:

@@ -24,7 +24,7 @@ import numpy as np
 from evproc.kernels._static import bucket_size
 from evproc.kernels.camera import unproject
 from evproc.kernels.ring_conic import circle_pose_from_conic, conic_from_matrix, conic_matrix, fit_ellipse
-from evproc.kernels.ring_papers import KeyPoints, papers_ring_pose
+from evproc.kernels.ring_papers import KeyPoints, key_points_from_conic, papers_ring_pose
 from evproc.pipelines.settings import RingSettings
 
 
@@ -332,19 +332,70 @@ def corrected_tips(det, walk: tuple[float, float, float] | None = None) -> tuple
     return u_left, u_right
 
 
+def band_key_points(det, midline_angles: int) -> KeyPoints | None:
+    """The papers' key points of the ellipse through the band-passed pixels' mid-line (``band_midline``
+    in ``midline_angles`` sectors, 0: all pixels), in pixels; None without an ellipse.
+
+    L and R are the terminals of its major axis (ring-marker-localization-and-attitude.txt Sec. IV-C,
+    Fig. 6 (c): the points of eq. (9)), for :func:`papers_ring_pose`'s ``major_axis``; T and B its
+    topmost and bottommost points (Fig. 6 (b), eq. (14)). The pixels are those the conic's plane cut
+    fits (``conic_scale_for``: before motion compensation where the detection has them). The mid-line
+    lies half the band's measured thickness inside its outer edge in every sector, so the dot's image
+    radius (and the window's motion, which widens the band on both sides alike) is taken off without
+    the tip walk, and the points are the fitted conic's, not single pixels'."""
+    band = getattr(det, "band_pixels_xy", None)
+    pixels = det.pixels_xy if band is None else band
+    q = ellipse_conic(band_midline(pixels, midline_angles) if midline_angles else pixels)
+    axes = None if q is None else _ellipse_axes(q)
+    if axes is None:
+        return None
+    centre, w, v = axes
+    half = v[:, 0] / np.sqrt(w[0])  # the major semi-axis (w ascending), pointing right
+    half = half if half[0] > 0 else -half
+    if not half[0] > 0:
+        return None
+    tb = key_points_from_conic(conic_from_matrix(jnp.asarray(q, jnp.float64)))
+    return KeyPoints(u_left=float(centre[0] - half[0]), v_left=float(centre[1] - half[1]),
+                     u_right=float(centre[0] + half[0]), v_right=float(centre[1] + half[1]),
+                     v_top=float(tb.v_top), v_bottom=float(tb.v_bottom))
+
+
+def papers_key_points(det, dot_radius: bool = True, walk: tuple[float, float, float] | None = None,
+                      band_angles: int | None = None) -> tuple[KeyPoints, bool]:
+    """X_L, Y_L, X_R, Y_R, Y_T, Y_B of eq. (1)-(14) in OpenCV pixels for one detection, and whether
+    L, R are the major axis's terminals (``papers_ring_pose``'s ``major_axis``).
+
+    The extreme ring pixels, X_L, X_R moved inwards by the dot radius of the tip walk
+    (``corrected_tips``) where ``dot_radius``. With ``band_angles`` (not None) and where the walk does
+    not measure the dot (``walk_supported`` false: the ring shows its hole, the ring's own tip
+    curvature exceeds the dot radius the walk leaves), the key points of the band's mid-line ellipse
+    instead (``band_key_points``, ``band_angles`` sectors): the same per-window choice as the conic's
+    ``conic_scale: auto``."""
+    if dot_radius:
+        walk = tip_walk(det) if walk is None else walk
+        if band_angles is not None and not walk_supported(det, walk):
+            kp = band_key_points(det, band_angles)
+            if kp is not None:
+                return kp, True
+    u_left, u_right = corrected_tips(det, walk) if dot_radius else (float(det.left[0]), float(det.right[0]))
+    return KeyPoints(u_left=u_left, v_left=float(det.left[1]), u_right=u_right, v_right=float(det.right[1]),
+                     v_top=float(det.top[1]), v_bottom=float(det.bottom[1])), False
+
+
 def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True,
-                walk: tuple[float, float, float] | None = None) -> dict[str, float]:
+                walk: tuple[float, float, float] | None = None, band_angles: int | None = None
+                ) -> dict[str, float]:
     """ring-marker-localization-and-attitude.txt eq. (1)-(15) (``evproc.kernels.ring_papers``).
 
-    Key points are the extreme ring pixels; the papers' (x, y, z) of eq. (8) has y up and is
-    returned in the camera frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
+    Key points by :func:`papers_key_points` (``band_angles``: where the tip walk fails, the major-axis
+    terminals of the band's mid-line ellipse, with (7) on their distance); the papers' (x, y, z) of eq. (8) has y up and is returned in the camera
+    frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
     """
     fov_h, fov_v = field_of_view(model.camera)
-    u_left, u_right = corrected_tips(det, walk) if dot_radius else (float(det.left[0]), float(det.right[0]))
-    kp = KeyPoints(u_left=u_left, v_left=det.left[1], u_right=u_right, v_right=det.right[1],
-                   v_top=det.top[1], v_bottom=det.bottom[1])
+    kp, major_axis = papers_key_points(det, dot_radius=dot_radius, walk=walk, band_angles=band_angles)
+    u_left, u_right = kp.u_left, kp.u_right
     out = papers_ring_pose(kp, width_px=model.camera.width, height_px=model.camera.height, hfov_rad=fov_h,
-                           vfov_rad=fov_v, diameter_m=model.diameter_m)
+                           vfov_rad=fov_v, diameter_m=model.diameter_m, major_axis=major_axis)
     x, y, z = (float(v) for v in np.asarray(out.xyz_m))
     if bearing:
         # Eq. (8) puts y = rho sin(phi) sin(theta), zero on the image's vertical centre line whatever
@@ -353,7 +404,7 @@ def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True,
         # Eq. (7) is the depth f D / (X_R - X_L) of the diameter X_L X_R (eq. (3)-(4)) times the
         # hypotenuse factor sqrt(X_O^2 + f^2) / f = 1 / cos(phi), which leaves Y_O out; the depth
         # itself is rho cos(phi), and the centre is the ray's point at that depth.
-        mid = np.array([[0.5 * (u_left + u_right), 0.5 * (float(det.left[1]) + float(det.right[1]))]])
+        mid = np.array([[0.5 * (u_left + u_right), 0.5 * (float(kp.v_left) + float(kp.v_right))]])
         ray = np.asarray(unproject(model.camera, mid)[0])[0]
         depth = float(out.rho_m) * float(np.cos(out.phi_rad))
         x, y, z = (float(v) for v in depth * ray / ray[2])
@@ -366,4 +417,5 @@ def ring_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     """Pose row fields for one detection with the configured method."""
     if settings.method == "conic":
         return conic_pose(det, settings, model)
-    return papers_pose(det, model, dot_radius=settings.dot_radius, bearing=settings.papers_bearing)
+    return papers_pose(det, model, dot_radius=settings.dot_radius, bearing=settings.papers_bearing,
+                       band_angles=settings.midline_angles if settings.papers_key_points == "auto" else None)

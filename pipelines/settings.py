@@ -78,6 +78,12 @@ class RingSettings:
     """Papers' method: the ring centre on the camera model's ray through the key points' mid-point
     (X_O, Y_O) at the eq. (7) range, instead of eq. (5), (6), (8) (whose y = rho sin(phi) sin(theta)
     vanishes on the image's vertical centre line)."""
+    papers_key_points: Literal["auto", "tips"] = "auto"
+    """Papers' method: ``tips``, the extreme pixels (dot-corrected with ``dot_radius``); ``auto``, per
+    window as ``conic_scale: auto``: those, unless the ring's own tip radius of curvature exceeds the
+    dot radius the tip walk leaves, then the major-axis terminals of the ellipse through the
+    band-passed pixels' mid-line (``midline_angles``; ``ring_pose.band_key_points``), eq. (7) on their
+    distance."""
     conic_scale: Literal["auto", "tips", "plane"] = "auto"
     """Conic method's scale: ``tips``, the dot-corrected X_L, X_R rays cut by the ring plane (the
     diameter across the line of sight); ``plane``, the circle fitted to all ring rays cut by the plane

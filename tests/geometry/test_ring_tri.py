@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 from evproc.kernels import so3
 from evproc.kernels.ring_conic import (
     circle_pose_from_conic,
+    ellipse_parameters,
     fit_ellipse,
     roll_pitch_from_normal,
     select_by_prior,
@@ -98,6 +99,24 @@ def test_papers_method_equations_and_degradation_with_roll():
     assert errs[0] < errs[1] < errs[2]  # leftmost/rightmost points drift from the major axis with roll
     with_corr = papers_ring_pose(key_points_from_conic(conic, chord_at_center=True), **geo, roll_correction=True)
     assert np.isfinite(float(with_corr.pitch_rad[0]))
+
+
+def test_papers_range_from_the_major_axis_terminals_with_roll():
+    """``major_axis``: with L, R the major axis's terminals, (7) on their distance (|X_O - X_R| / cos r,
+    r of (9)) keeps the range of a rolled ring; their horizontal distance alone (the literal (7)) does not."""
+    for roll in np.radians([0.0, 15.0, 30.0]):
+        geo, conic, centre = _papers_setup(roll)
+        (cx, cy), (major, _), angle = (np.asarray(v)[0] for v in ellipse_parameters(conic))
+        d = major * np.array([np.cos(angle), np.sin(angle)])
+        d = d if d[0] > 0 else -d
+        kp = KeyPoints(cx - d[0], cy - d[1], cx + d[0], cy + d[1], cy - 10.0, cy + 10.0)
+        truth = np.linalg.norm(centre)
+        with_axis = float(papers_ring_pose(kp, **geo, major_axis=True).rho_m)
+        assert abs(with_axis / truth - 1.0) < 0.025  # the perspective of an 8 m ring: 1-2 % short
+        if roll > np.radians(20):
+            assert abs(float(papers_ring_pose(kp, **geo).rho_m) / truth - 1.0) > 0.1
+    np.testing.assert_allclose(float(papers_ring_pose(kp, **geo, major_axis=True).roll_rad),
+                               float(papers_ring_pose(kp, **geo).roll_rad))
 
 
 def test_roll_pitch_from_normal_inverts_rpy(rng):

@@ -64,12 +64,15 @@ def _model():
                      center_body_m=np.zeros(3))
 
 
-def _dotted_band(centre, elevation_rad, dot_px, n_leds=96):
+def _dotted_band(centre, elevation_rad, dot_px, n_leds=96, roll_rad=0.0):
     """Pixels and event counts of a level ring of LED dots (radius dot_px): a pixel's count falls off
-    as dot_px^2 - d^2 with its distance d to the nearest LED (log intensity of a Gaussian dot)."""
+    as dot_px^2 - d^2 with its distance d to the nearest LED (log intensity of a Gaussian dot);
+    ``roll_rad`` turns the ring about the optical axis."""
     a = np.linspace(0, 2 * np.pi, n_leds, endpoint=False)
-    e2 = np.array([0.0, np.sin(elevation_rad), np.cos(elevation_rad)])
-    leds = centre + 0.5 * D * (np.cos(a)[:, None] * np.array([1.0, 0, 0]) + np.sin(a)[:, None] * e2)
+    c, s = np.cos(roll_rad), np.sin(roll_rad)
+    roll = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    e1, e2 = roll @ np.array([1.0, 0, 0]), roll @ np.array([0.0, np.sin(elevation_rad), np.cos(elevation_rad)])
+    leds = centre + 0.5 * D * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
     uv = np.asarray(project(CAMERA, leds)[0])
     lo, hi = np.floor(uv.min(0) - dot_px - 1), np.ceil(uv.max(0) + dot_px + 1)
     gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
@@ -154,6 +157,26 @@ def test_conic_scale_auto_takes_the_plane_where_the_ring_shows_its_hole():
     xy, counts, _ = _dotted_band(centre, np.radians(3.0), 4.0)
     edge_on = RingSettings(prior_normal_cam=(0.0, -1.0, 0.0), max_size_disagreement=0.0)
     assert conic_scale_for(_det(xy, counts), edge_on)[0] == "tips"
+
+
+@pytest.mark.parametrize("roll_deg", [0.0, 20.0])
+def test_papers_key_points_auto_from_the_band_ellipse_where_the_ring_shows_its_hole(roll_deg):
+    """The same ring 38 deg from its plane at 5 m: the papers' key points from the tip walk (r ~ 0 left,
+    the extreme pixels a dot radius outside the LED circle) put it ~10 % short; ``papers_key_points:
+    auto`` takes the major-axis terminals of the band's mid-line ellipse and eq. (7) on their distance,
+    within 2 % per axis also with the ellipse turned 20 deg in the image (whose extreme points are
+    3.5 % closer together than its major axis). 3 deg from edge-on the key points stay the tips'."""
+    model = _model()
+    centre = np.array([0.3, 0.5, 5.0])
+    xy, counts, _ = _dotted_band(centre, np.radians(38.0), 4.5, roll_rad=np.radians(roll_deg))
+    det = _det(xy, counts)
+    s = RingSettings(method="papers")
+    err = lambda row: (np.array([row["x_m"], row["y_m"], row["z_m"]]) - centre) / np.linalg.norm(centre)  # noqa: E731
+    assert np.max(np.abs(err(ring_pose(det, s, model)))) < 0.02
+    assert np.max(np.abs(err(ring_pose(det, replace(s, papers_key_points="tips"), model)))) > 0.05
+    xy, counts, _ = _dotted_band(np.array([0.3, 0.0, 4.0]), np.radians(3.0), 4.0)
+    edge_on = _det(xy, counts)
+    assert ring_pose(edge_on, s, model) == ring_pose(edge_on, replace(s, papers_key_points="tips"), model)
 
 
 def test_motion_compensation_on_a_simulated_near_window(tmp_path):
