@@ -11,7 +11,8 @@ lamps, beacon and strobe), it prints over the output windows:
 - median worst-axis |error| / range of the other poses (%), with ring-range bins of 2-6, 6-12, > 12 m.
 
 Usage: python bench/ring_e2e.py [--ranges 4,10,20] [--duration S] [--seed N] [--method conic|papers] [--data DIR]
-       [--ring 'motion_compensation: false, papers_bearing: false, conic_scale: plane' --tag=-previous]
+       [--ring 'motion_compensation: false, papers_bearing: false, conic_scale: plane, papers_key_points: tips'
+        --tag=-previous]
 """
 
 from __future__ import annotations
