@@ -22,20 +22,12 @@ Usage: python bench/batch_crowded.py --out DIR [--lens fisheye] [--seed 7] [--ra
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
-from batch_merged import _visible
-from scipy.spatial.transform import Rotation, Slerp
+from batch_merged import kept_run, kept_run_parser
 
-from evproc.cluster.schedule import ScheduleSettings, merge_tables
-from evproc.config import RunConfig
 from evproc.estimate import solve_flight
-from evproc.kernels.camera import project
 from evproc.pipelines import batch
-from evproc.pipelines.windows import split_table
-from evproc.run import build_task
 
 _BINS_PX = (0.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 15.0, np.inf)
 
@@ -56,32 +48,13 @@ def _lag1(k: np.ndarray, j: np.ndarray, e: np.ndarray) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, required=True, help="bench/batch.py's work folder")
-    ap.add_argument("--lens", default="fisheye")
-    ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--range", type=float, default=18.0)
-    ap.add_argument("--duration", type=float, default=5.0)
+    ap = kept_run_parser(__doc__.splitlines()[0])
     ap.add_argument("--no-solve", action="store_true", help="skip the estimator's partners (no batch solve)")
     args = ap.parse_args()
-    name = f"{args.lens}-s{args.seed}-r{args.range:g}-d{args.duration:g}"
-    sim, out = args.out / f"{name}-sim", args.out / f"{name}-run"
-    config = RunConfig(output=out, camera=sim / "camchain.yaml", pipeline="constellation",
-                       recording=sim / "recording.zarr", marker=sim / "marker.yaml",
-                       schedule=ScheduleSettings(n_workers=0, progress=False))
-    task, _, step_us, _ = build_task(config)
-    model, st = task.kwargs["model"], config.batch
-    poses, blobs = split_table(merge_tables(sorted((out / "chunks").glob("chunk-*.npz"))))
-    prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, st)
+    run = kept_run(args)
+    name, model, st, step_us, poses, blobs, prob, true_uv, vis = (
+        run.name, run.model, run.st, run.step_us, run.poses, run.blobs, run.prob, run.true_uv, run.vis)
     n, n_led = prob.mask.shape
-    gt = np.loadtxt(sim / "gt_camera.tum")
-    ts = prob.t_us * 1e-6
-    pos = np.stack([np.interp(ts, gt[:, 0], gt[:, a]) for a in (1, 2, 3)], axis=1)
-    R = Slerp(gt[:, 0], Rotation.from_quat(gt[:, 4:8]))(ts).as_matrix()
-    true_uv = np.asarray(project(model.camera, jnp.asarray(
-        np.einsum("nij,lj->nli", R, np.asarray(model.led_positions_m)) + pos[:, None]))[0])
-    vis = _visible(sim, [int(i) for i in model.led_ids], np.asarray(poses["window_t0_us"]),
-                   np.asarray(poses["window_t1_us"]))
     lid = np.asarray(blobs["led_id"])
     keep = np.isin(lid, model.led_ids)
     cell = np.searchsorted(prob.t_us, blobs["t_us"][keep]) * n_led + np.searchsorted(model.led_ids, lid[keep])

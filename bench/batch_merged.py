@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax.numpy as jnp
 import numpy as np
@@ -45,14 +46,21 @@ def _visible(sim: Path, led_ids: list[int], t0_us: np.ndarray, t1_us: np.ndarray
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def kept_run_parser(description: str) -> argparse.ArgumentParser:
+    """The command line that names a kept ``bench/batch.py`` run (:func:`kept_run`)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--out", type=Path, required=True, help="bench/batch.py's work folder")
     ap.add_argument("--lens", default="fisheye")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--range", type=float, default=18.0)
     ap.add_argument("--duration", type=float, default=5.0)
-    args = ap.parse_args()
+    return ap
+
+
+def kept_run(args: argparse.Namespace) -> SimpleNamespace:
+    """A kept ``bench/batch.py`` run (``--out``, ``--lens``, ``--seed``, ``--range``, ``--duration``):
+    its name, model, batch settings, step, poses and blobs tables, the estimator's problem, every
+    LED's true image per window (N, L, 2) and the LEDs visible in each window (N, L)."""
     name = f"{args.lens}-s{args.seed}-r{args.range:g}-d{args.duration:g}"
     sim, out = args.out / f"{name}-sim", args.out / f"{name}-run"
     config = RunConfig(output=out, camera=sim / "camchain.yaml", pipeline="constellation",
@@ -62,9 +70,6 @@ def main() -> None:
     model, st = task.kwargs["model"], config.batch
     poses, blobs = split_table(merge_tables(sorted((out / "chunks").glob("chunk-*.npz"))))
     prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, st)
-    sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us, settings=st)
-    pred = batch.predicted_images(model.camera, model.led_positions_m, sol)
-    again = batch.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, pred, st)
     gt = np.loadtxt(sim / "gt_camera.tum")
     ts = prob.t_us * 1e-6
     pos = np.stack([np.interp(ts, gt[:, 0], gt[:, a]) for a in (1, 2, 3)], axis=1)
@@ -73,6 +78,19 @@ def main() -> None:
         np.einsum("nij,lj->nli", R, np.asarray(model.led_positions_m)) + pos[:, None]))[0])
     vis = _visible(sim, [int(i) for i in model.led_ids], np.asarray(poses["window_t0_us"]),
                    np.asarray(poses["window_t1_us"]))
+    return SimpleNamespace(name=name, model=model, st=st, step_us=step_us, poses=poses, blobs=blobs, prob=prob,
+                           true_uv=true_uv, vis=vis)
+
+
+def main() -> None:
+    ap = kept_run_parser(__doc__.splitlines()[0])
+    args = ap.parse_args()
+    run = kept_run(args)
+    name, model, st, step_us, poses, blobs, prob, true_uv, vis = (
+        run.name, run.model, run.st, run.step_us, run.poses, run.blobs, run.prob, run.true_uv, run.vis)
+    sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us, settings=st)
+    pred = batch.predicted_images(model.camera, model.led_positions_m, sol)
+    again = batch.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, pred, st)
     n, n_led = prob.mask.shape
     truth = np.full((n, n_led), -1)
     share = np.full((n, n_led), np.nan)
