@@ -193,6 +193,18 @@ def walk_supported(det, walk: tuple[float, float, float] | None = None) -> bool:
     return not rho > 0.5 * (r_left + r_right)
 
 
+def band_pixels(det) -> np.ndarray:
+    """The detection's band-passed pixels before motion compensation where it has them, else its
+    ring pixels (what the plane cut and the band's key points fit)."""
+    band = getattr(det, "band_pixels_xy", None)
+    return det.pixels_xy if band is None else band
+
+
+def midline_conic(xy: np.ndarray, midline_angles: int) -> np.ndarray | None:
+    """The ellipse fitted to the mid-line of ``xy`` in ``midline_angles`` sectors (0: to all of ``xy``)."""
+    return ellipse_conic(band_midline(xy, midline_angles) if midline_angles else xy)
+
+
 def conic_scale_for(det, settings: RingSettings, walk: tuple[float, float, float] | None = None
                     ) -> tuple[str, np.ndarray]:
     """The conic's scale for this window ("tips" or "plane") and the ring pixels to fit.
@@ -204,8 +216,7 @@ def conic_scale_for(det, settings: RingSettings, walk: tuple[float, float, float
         return settings.conic_scale, det.pixels_xy
     if not settings.dot_radius or walk_supported(det, walk):
         return "tips", det.pixels_xy
-    band = getattr(det, "band_pixels_xy", None)
-    return "plane", det.pixels_xy if band is None else band
+    return "plane", band_pixels(det)
 
 
 def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
@@ -217,7 +228,7 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     if b.shape[0] < 5 or np.any(b[:, 2] <= 1e-6):
         return None
     xy = b[:, :2] / b[:, 2:]
-    q = ellipse_conic(band_midline(xy, settings.midline_angles) if settings.midline_angles else xy)
+    q = midline_conic(xy, settings.midline_angles)
     if q is None:
         return None
     normals = circle_normals(q)
@@ -233,8 +244,7 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
         # is below the dots' blur, so the normal is off and the rays' circle 10-25 % too small or
         # large); its tips are not: the rays through the dot-corrected X_L, X_R (``corrected_tips``)
         # meet the plane at the ends of the diameter across the line of sight.
-        u_left, u_right = corrected_tips(det, walk) if settings.dot_radius else (float(det.left[0]),
-                                                                                float(det.right[0]))
+        u_left, u_right = tips_u(det, settings.dot_radius, walk)
         tips = np.asarray(unproject(model.camera, np.array([[u_left, det.left[1]], [u_right, det.right[1]]]))[0])
         d = tips @ n
         if np.any(np.abs(d) < 1e-9):
@@ -332,6 +342,11 @@ def corrected_tips(det, walk: tuple[float, float, float] | None = None) -> tuple
     return u_left, u_right
 
 
+def tips_u(det, dot_radius: bool, walk: tuple[float, float, float] | None = None) -> tuple[float, float]:
+    """X_L, X_R (u, px): :func:`corrected_tips` where ``dot_radius``, else the extreme pixels'."""
+    return corrected_tips(det, walk) if dot_radius else (float(det.left[0]), float(det.right[0]))
+
+
 def band_key_points(det, midline_angles: int) -> KeyPoints | None:
     """The papers' key points of the ellipse through the band-passed pixels' mid-line (``band_midline``
     in ``midline_angles`` sectors, 0: all pixels), in pixels; None without an ellipse.
@@ -343,9 +358,7 @@ def band_key_points(det, midline_angles: int) -> KeyPoints | None:
     lies half the band's measured thickness inside its outer edge in every sector, so the dot's image
     radius (and the window's motion, which widens the band on both sides alike) is taken off without
     the tip walk, and the points are the fitted conic's, not single pixels'."""
-    band = getattr(det, "band_pixels_xy", None)
-    pixels = det.pixels_xy if band is None else band
-    q = ellipse_conic(band_midline(pixels, midline_angles) if midline_angles else pixels)
+    q = midline_conic(band_pixels(det), midline_angles)
     axes = None if q is None else _ellipse_axes(q)
     if axes is None:
         return None
@@ -377,7 +390,7 @@ def papers_key_points(det, dot_radius: bool = True, walk: tuple[float, float, fl
             kp = band_key_points(det, band_angles)
             if kp is not None:
                 return kp, True
-    u_left, u_right = corrected_tips(det, walk) if dot_radius else (float(det.left[0]), float(det.right[0]))
+    u_left, u_right = tips_u(det, dot_radius, walk)
     return KeyPoints(u_left=u_left, v_left=float(det.left[1]), u_right=u_right, v_right=float(det.right[1]),
                      v_top=float(det.top[1]), v_bottom=float(det.bottom[1])), False
 
