@@ -109,6 +109,23 @@ class ChunkColumn:
         self._check_values(out, i0)
         return out
 
+    def read_into(self, out: np.ndarray, i0: int) -> None:
+        """Entries ``[i0, i0 + out.size)`` into ``out`` (a contiguous 1-D array of the column's
+        dtype), checked as ``__getitem__`` checks them. A direct column decompresses whole chunks
+        straight into ``out``: no new array of that size is filled and copied (a reader that
+        assembles one array from cached and decoded parts saves a full copy of the decoded part)."""
+        i1 = i0 + out.size
+        if out.ndim != 1 or out.dtype != self.dtype or not out.flags.c_contiguous or not 0 <= i0 <= i1 <= self.shape[0]:
+            raise ValueError(f"{self.name}: read_into needs a contiguous 1-D {self.dtype} array inside the "
+                             f"{self.shape[0]} entries, got {out.dtype} {out.shape} at {i0}")
+        if i1 == i0:
+            return
+        if self.direct:
+            self._read_direct(i0, i1, out)
+        else:
+            out[:] = self._read_zarr(i0, i1)
+        self._check_values(out, i0)
+
     def _frame(self, ci: int) -> memoryview:
         """The blosc frame of chunk ``ci``, its checksum and header checked."""
         path = self.chunk_file(ci)
@@ -135,8 +152,8 @@ class ChunkColumn:
                              f"{cbytes}, the file holds a chunk of {want} bytes from {len(frame)}); {_DAMAGED}")
         return frame
 
-    def _read_direct(self, i0: int, i1: int) -> np.ndarray:
-        out = np.empty(i1 - i0, self.dtype)
+    def _read_direct(self, i0: int, i1: int, out: np.ndarray | None = None) -> np.ndarray:
+        out = np.empty(i1 - i0, self.dtype) if out is None else out
         c = self.chunks[0]
         scratch = None
         for ci in range(i0 // c, (i1 - 1) // c + 1):

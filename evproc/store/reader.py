@@ -151,7 +151,7 @@ class EventStore:
             b = last * c
             out[b - lo :] = cached[last][: hi - b]
         if b > a:
-            out[a - lo : b - lo] = self._ev["t"][a:b]
+            self._ev["t"].read_into(out[a - lo : b - lo], a)  # decoded in place: no second copy
         return out
 
     def _bin_bounds(self, t_us: int) -> tuple[int, int] | int:

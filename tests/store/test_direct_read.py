@@ -60,3 +60,36 @@ def test_other_layouts_read_through_zarr(tmp_path, rng):
     col = ChunkColumn(zarr.open_array(tmp_path / "a.zarr", mode="r"), tmp_path / "a.zarr", "a")
     assert not col.direct
     np.testing.assert_array_equal(col[123:9_000], values[123:9_000])
+
+
+def test_read_into_fills_the_given_array_as_a_slice_reads(store, rng):
+    """read_into decodes whole chunks in place; it must give what a slice gives, anywhere."""
+    group = zarr.open_group(store.path, mode="r")
+    n, c = store.n_events, store.chunk_events
+    ranges = [(0, n), (c, 3 * c), (c - 1, 2 * c + 1), (n - 1, n), (7, 7)]
+    ranges += [tuple(sorted(rng.integers(0, n + 1, 2))) for _ in range(30)]
+    for col in COLUMNS:
+        for i0, i1 in ranges:
+            out = np.full(i1 - i0, 99, store._ev[col].dtype)
+            store._ev[col].read_into(out, int(i0))
+            np.testing.assert_array_equal(out, group[f"events/{col}"][i0:i1], err_msg=f"{col}[{i0}:{i1}]")
+    with pytest.raises(ValueError, match="read_into needs"):
+        store._ev["t"].read_into(np.empty(4, np.int32), 0)
+    with pytest.raises(ValueError, match="read_into needs"):
+        store._ev["t"].read_into(np.empty(4, np.int64), n - 2)
+
+
+def test_windows_across_chunks_with_cached_ends_equal_plain_zarr(store, rng):
+    """read_window assembles t from the cached end chunks and the middle decoded into place."""
+    group = zarr.open_group(store.path, mode="r")
+    t_all = group["events/t"][:]
+    c = store.chunk_events
+    t_lo, t_hi = int(t_all[0]), int(t_all[-1]) + 1
+    spans = [(int(t_all[c // 2]), int(t_all[min(4 * c + c // 3, t_all.size - 1)]))]
+    spans += [tuple(sorted(int(v) for v in rng.integers(t_lo, t_hi, 2))) for _ in range(20)]
+    for t0, t1 in spans:
+        store.index_of_time(t0), store.index_of_time(t1)  # both ends' chunks now cached, as in a task
+        ev = store.read_window(t0, t1)
+        i0, i1 = np.searchsorted(t_all, [t0, t1])
+        for col in COLUMNS:
+            np.testing.assert_array_equal(getattr(ev, col), group[f"events/{col}"][i0:i1], err_msg=f"{col} {t0}..{t1}")
