@@ -180,8 +180,7 @@ def watch_compiles() -> None:
 
 def compile_stats() -> dict[str, float | int]:
     """This process's compilation figures since :func:`watch_compiles`: ``requests`` and ``hits`` of
-    the persistent cache (a request that misses is compiled and written; an executable loaded by
-    the exported programs counts as a request and a hit), the wall seconds spent
+    the persistent cache (a request that misses is compiled and written), the wall seconds spent
     tracing, lowering and compiling or loading programs, the pipeline programs run (``programs``)
     with the CPU seconds of their first calls, and the exported programs' figures
     (``exported_*``, :func:`evproc.programs.stats`)."""
@@ -189,13 +188,7 @@ def compile_stats() -> dict[str, float | int]:
 
     out = {k: (round(v, 3) if k.endswith("_s") else int(v)) for k, v in _STATS.items()}
     plain = {"programs": "programs", "first_call_cpu_s": "programs_first_call_cpu_s"}
-    prog = programs.stats()
-    # A compiled executable that the exported programs load is a compiled program found in a
-    # cache, without a compile request: counted as a request and a hit.
-    for k in ("requests", "hits"):
-        if k in out:
-            out[k] += int(prog.get("executable_hits", 0))
-    return out | {plain.get(k, f"exported_{k}"): v for k, v in prog.items()}
+    return out | {plain.get(k, f"exported_{k}"): v for k, v in programs.stats().items()}
 
 
 def summarize_compile_stats(per_process: dict[str, dict]) -> dict[str, object]:

@@ -14,12 +14,7 @@ every :class:`evproc.pipelines.programs.Program` through an exported copy:
 - hit: read, check, deserialize, and call it under ``jax.jit`` (lowering an exported program only
   embeds its module; XLA's compile then hits the persistent compilation cache);
 - a file that is damaged, truncated or holds another key is ignored and rewritten; a program that
-  cannot be exported (a host callback, an effect) runs as plain jit, once noted per key;
-- beside each exported program, its compiled executable (``NAME-HASH.jaxexe``, key: the exported
-  program's and the host's platform, device kind and ``XLA_FLAGS``): a process that finds it loads
-  and runs it without lowering the exported module again (0.26 instead of 0.51 CPU-s for the
-  noise-dense detection program, bench/RESULTS.md). One that cannot be read or loaded is only a
-  miss: the exported program is lowered and compiled as before and the file written again.
+  cannot be exported (a host callback, an effect) runs as plain jit, once noted per key.
 
 In memory, one jitted caller per key: after the first call a program costs what a jit call does.
 """
@@ -30,8 +25,6 @@ import hashlib
 import importlib.util
 import logging
 import os
-import pickle
-import platform
 import tempfile
 import threading
 import time
@@ -43,9 +36,8 @@ import evproc
 from evproc.pipelines.programs import Program, set_runner
 
 _MAGIC = b"evproc-jaxexp-1\n"
-_EXE_MAGIC = b"evproc-jaxexe-1\n"
 _log = logging.getLogger("evproc.programs")
-_STATS_KEYS = ("hits", "executable_hits", "misses", "rewritten", "fallbacks")
+_STATS_KEYS = ("hits", "misses", "rewritten", "fallbacks")
 
 
 def source_digest() -> str:
@@ -123,26 +115,18 @@ class ProgramCache:
             self.stats["first_call_cpu_s"] += time.process_time() - c0
         return out
 
-    def path(self, key: str, prog: Program, suffix: str = ".jaxexp") -> Path:
-        return self.folder / f"{prog.name.rsplit('.', 1)[-1].lstrip('_')}-{hashlib.sha256(key.encode()).hexdigest()[:32]}{suffix}"
+    def path(self, key: str, prog: Program) -> Path:
+        return self.folder / f"{prog.name.rsplit('.', 1)[-1].lstrip('_')}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.jaxexp"
 
     def _load_or_export(self, prog: Program, leaves: list, treedef, static: dict):
         key = self.key_text(prog, leaves, treedef, static)
         path = self.path(key, prog)
-        exe_key = key + _host()
-        exe_path = self.path(exe_key, prog, ".jaxexe")
         t0 = time.perf_counter()
-        loaded = self._read_executable(exe_path, exe_key)
-        if loaded is not None:
-            self.stats["hits"] += 1
-            self.stats["executable_hits"] += 1
-            self.stats["load_s"] += time.perf_counter() - t0
-            return loaded
         exp = self._read(path, key)
         if exp is not None:
             self.stats["hits"] += 1
             self.stats["load_s"] += time.perf_counter() - t0
-            return self._compiled(exp, leaves, exe_path, exe_key)
+            return jax.jit(exp.call)
 
         def flat(*xs):
             return prog.fn(*jax.tree.unflatten(treedef, xs), **static)
@@ -157,90 +141,34 @@ class ProgramCache:
                          str(exc).splitlines()[0] if str(exc) else "")
             return _plain(prog, treedef, static)
         self.stats["misses"] += 1
-        self._write(path, key, _MAGIC, blob)
+        self._write(path, key, blob)
         self.stats["export_s"] += time.perf_counter() - t0
-        return self._compiled(exp, leaves, exe_path, exe_key)
-
-    def _compiled(self, exp, leaves: list, exe_path: Path, exe_key: str):
-        """The exported program ``exp`` lowered and compiled for ``leaves``, its executable written
-        to ``exe_path``; its jitted caller where that fails (costs speed only).
-
-        A program with custom calls (LAPACK in the pose solvers) gets no executable file: their
-        targets are registered when jax lowers such a call, so in a process that loads the
-        executable without lowering anything it would call an unregistered target (it crashes)."""
-        jitted = jax.jit(exp.call)
-        try:
-            compiled = jitted.lower(*leaves).compile()
-        except Exception as exc:  # noqa: BLE001 - the jitted caller still works
-            _log.warning("evproc: %s is not compiled ahead (%s: %s)", exe_path.name, type(exc).__name__, exc)
-            return jitted
-        if "custom_call" in exp.mlir_module():
-            return compiled
-        try:
-            from jax.experimental import serialize_executable
-
-            payload, in_tree, out_tree = serialize_executable.serialize(compiled)
-            blob = pickle.dumps((bytes(payload), in_tree, out_tree), protocol=pickle.HIGHEST_PROTOCOL)
-        except Exception as exc:  # noqa: BLE001 - not serializable here: the compiled caller still works
-            _log.warning("evproc: cannot serialize the executable %s (%s: %s)", exe_path.name, type(exc).__name__,
-                         exc)
-            return compiled
-        self._write(exe_path, exe_key, _EXE_MAGIC, blob)
-        return compiled
-
-    def _read_executable(self, path: Path, key: str):
-        """The compiled executable in ``path`` loaded, if it is intact and holds ``key``; else None."""
-        blob = self._read_blob(path, key, _EXE_MAGIC)
-        if blob is None:
-            return None
-        try:
-            from jax.experimental import serialize_executable
-
-            payload, in_tree, out_tree = pickle.loads(blob)
-            return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-        except Exception as exc:  # noqa: BLE001 - an executable this process cannot load is only a miss
-            self.stats["rewritten"] += 1
-            _log.warning("evproc: ignoring executable %s (%s: %s); compiling it again", path.name,
-                         type(exc).__name__, exc)
-            return None
+        return jax.jit(exp.call)
 
     def _read(self, path: Path, key: str):
         """The exported program in ``path`` if it is intact and holds ``key``; else None."""
-        blob = self._read_blob(path, key, _MAGIC)
-        if blob is None:
-            return None
-        try:
-            return jax.export.deserialize(bytearray(blob))
-        except Exception as exc:  # noqa: BLE001 - a damaged file is only a miss
-            self.stats["rewritten"] += 1
-            _log.warning("evproc: ignoring damaged exported program %s (%s); exporting it again", path.name, exc)
-            return None
-
-    def _read_blob(self, path: Path, key: str, magic: bytes) -> bytes | None:
-        """The payload of ``path`` if its header is ``magic``, it holds ``key`` and its checksum
-        matches; else None (a damaged file counted as rewritten)."""
         try:
             data = path.read_bytes()
         except OSError:
             return None
         try:
-            if not data.startswith(magic):
+            if not data.startswith(_MAGIC):
                 raise ValueError("no evproc header")
-            head, sep, rest = data[len(magic):].partition(b"\n")
+            head, sep, rest = data[len(_MAGIC):].partition(b"\n")
             n_key, digest = head.decode().split(" ")
             key_b, blob = rest[:int(n_key)], rest[int(n_key):]
             if key_b != key.encode():
                 raise ValueError("another key")
             if not sep or hashlib.sha256(blob).hexdigest() != digest:
                 raise ValueError("checksum mismatch")
-            return blob
+            return jax.export.deserialize(bytearray(blob))
         except Exception as exc:  # noqa: BLE001 - a damaged file is only a miss
             self.stats["rewritten"] += 1
-            _log.warning("evproc: ignoring damaged file %s (%s); writing it again", path.name, exc)
+            _log.warning("evproc: ignoring damaged exported program %s (%s); exporting it again", path.name, exc)
             return None
 
-    def _write(self, path: Path, key: str, magic: bytes, blob: bytes) -> None:
-        data = magic + f"{len(key.encode())} {hashlib.sha256(blob).hexdigest()}\n".encode() + key.encode() + blob
+    def _write(self, path: Path, key: str, blob: bytes) -> None:
+        data = _MAGIC + f"{len(key.encode())} {hashlib.sha256(blob).hexdigest()}\n".encode() + key.encode() + blob
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=f".{path.name}.", suffix=".tmp")
@@ -254,14 +182,6 @@ class ProgramCache:
                 raise
         except OSError as exc:  # a read-only or full cache folder costs speed, not results
             _log.warning("evproc: cannot write exported program %s: %s", path, exc)
-
-
-def _host() -> str:
-    """What a compiled executable depends on beyond its exported program: the device it runs on
-    and the compiler's flags (an XLA CPU executable is built for this host's instruction set)."""
-    device = jax.devices()[0]
-    return (f"executable {platform.machine()} {device.platform} {device.device_kind} "
-            f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '')}\n")
 
 
 def _plain(prog: Program, treedef, static: dict):

@@ -89,8 +89,6 @@ def test_damaged_file_is_exported_again(tmp_path, rng, damage):
     want = np.asarray(SCALE(x, 1.0, k=2)["s"])
     _run_with(programs.ProgramCache(tmp_path), lambda: SCALE(x, 1.0, k=2))
     (path,) = tmp_path.glob("*.jaxexp")
-    for exe in tmp_path.glob("*.jaxexe"):  # this test is about the exported program: no executable to find
-        exe.unlink()
     data = path.read_bytes()
     if damage == "garbage":
         data = b"not a program"
@@ -108,54 +106,6 @@ def test_damaged_file_is_exported_again(tmp_path, rng, damage):
     fresh = programs.ProgramCache(tmp_path)
     _run_with(fresh, lambda: SCALE(x, 1.0, k=2))
     assert fresh.stats["hits"] == 1  # the file was written anew
-
-
-def test_second_cache_runs_the_compiled_executable(tmp_path, rng):
-    x, y = rng.normal(size=9), 0.25
-    want = SCALE(x, y, k=4)
-    first = programs.ProgramCache(tmp_path)
-    _run_with(first, lambda: SCALE(x, y, k=4))
-    assert first.stats["executable_hits"] == 0 and len(list(tmp_path.glob("scale-*.jaxexe"))) == 1
-    second = programs.ProgramCache(tmp_path)
-    got = _run_with(second, lambda: SCALE(x, y, k=4))
-    assert (second.stats["hits"], second.stats["executable_hits"], second.stats["misses"]) == (1, 1, 0)
-    assert got["s"].dtype == want["s"].dtype
-    np.testing.assert_array_equal(got["s"], want["s"])
-    assert int(got["n"]) == int(want["n"])
-    # Other compiler flags name another executable, never this one.
-    leaves, tree = jax.tree.flatten((x, y))
-    key = second.key_text(SCALE, leaves, tree, {"k": 4})
-    import os
-    old = os.environ.get("XLA_FLAGS")
-    try:
-        os.environ["XLA_FLAGS"] = (old or "") + " --xla_cpu_enable_fast_math=true"
-        other = programs._host()
-    finally:
-        os.environ.pop("XLA_FLAGS") if old is None else os.environ.update(XLA_FLAGS=old)
-    assert second.path(key + other, SCALE, ".jaxexe") != second.path(key + programs._host(), SCALE, ".jaxexe")
-
-
-@pytest.mark.parametrize("damage", ["garbage", "flipped", "other_key"])
-def test_damaged_executable_is_compiled_again(tmp_path, rng, damage):
-    x = rng.normal(size=6)
-    want = np.asarray(SCALE(x, 2.0, k=5)["s"])
-    _run_with(programs.ProgramCache(tmp_path), lambda: SCALE(x, 2.0, k=5))
-    (path,) = tmp_path.glob("*.jaxexe")
-    data = path.read_bytes()
-    if damage == "garbage":
-        data = b"not an executable"
-    elif damage == "flipped":
-        data = data[:-100] + bytes([data[-100] ^ 0xFF]) + data[-99:]
-    else:
-        data = data.replace(b"static [('k', 5)]", b"static [('k', 8)]")
-    path.write_bytes(data)
-    cache = programs.ProgramCache(tmp_path)
-    got = _run_with(cache, lambda: SCALE(x, 2.0, k=5))
-    np.testing.assert_array_equal(got["s"], want)
-    assert (cache.stats["rewritten"], cache.stats["hits"], cache.stats["executable_hits"]) == (1, 1, 0)
-    fresh = programs.ProgramCache(tmp_path)
-    np.testing.assert_array_equal(_run_with(fresh, lambda: SCALE(x, 2.0, k=5))["s"], want)
-    assert fresh.stats["executable_hits"] == 1  # the executable was written anew
 
 
 def _via_host(x):
@@ -210,11 +160,6 @@ def test_constellation_chunk_identical_to_plain_jit(octo, tmp_path):
     again = _run_with(loaded, chunk)
     assert first.stats["misses"] >= 3 and loaded.stats["hits"] == first.stats["misses"]
     assert loaded.stats["misses"] == 0
-    # The detection programs run from their compiled executables; the pose solve (LAPACK custom
-    # calls, whose targets only lowering registers) from its exported program.
-    exe = {p.name.split("-")[0] for p in tmp_path.glob("*.jaxexe")}
-    assert {"detect_batch", "pixel_filter"} <= exe and "solve" not in exe
-    assert loaded.stats["executable_hits"] == len(list(tmp_path.glob("*.jaxexe"))) >= 2
     for got in (exported, again):
         assert set(got) == set(want)
         for col, a in want.items():
