@@ -25,7 +25,7 @@ time); Python only touches the small per-blob results.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
@@ -37,8 +37,8 @@ from evproc.kernels._static import EventChunk, bucket_size, gather_1d, pad_event
 from evproc.kernels.camera import Camera
 from evproc.kernels.components import LabelSettings, component_stats, label_pixels
 from evproc.kernels.counting import CountSettings, count_windows_slots, event_slots
-from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, blob_events, blob_frequency, pixel_frequency,
-                                      signal_blob_frequency, tone_bank)
+from evproc.kernels.frequency import (IntervalSettings, SpectrumSettings, binned_signal, blob_events, blob_frequency,
+                                      pixel_frequency, signal_blob_frequency, tone_bank)
 from evproc.kernels.tones import blob_signal, signal_tone_bank
 from evproc.pipelines.pose import solve_constellation
 from evproc.pipelines.programs import program
@@ -270,10 +270,11 @@ def _detect_batch(chunks: EventChunk, led_f: jax.Array, st: _Stages) -> dict[str
 def _blob_frequencies(chunk: EventChunk, seg: jax.Array, led_f: jax.Array, st: _Stages):
     """Stage 3 of one window: (best LED, coherence and snr there, dominant frequency, events), (M,) each.
 
-    Both come from one per-blob signal at 1 us (:mod:`evproc.kernels.tones`) over the spectrum's
-    span, on the smallest of M/4, M/2 or M rows that holds the window's blobs: the tone bank as
-    one matmul instead of N x F phases (exact up to float64 rounding, ~1e-13 of n), the binned
-    spectrum from the same signal's bins (identical sums). A window with a blob event outside that
+    Both run on the smallest of M/4, M/2 or M rows that holds the window's blobs: the tone bank
+    as one matmul over a per-blob signal at 1 us (:mod:`evproc.kernels.tones`) over the spectrum's
+    span instead of N x F phases (exact up to float64 rounding, ~1e-13 of n), the binned spectrum
+    from the events scattered into its bins (identical sums to that signal's bins, 0.29 CPU-ms less
+    per noise-dense window than summing them: bench/RESULTS.md). A window with a blob event outside that
     span (none in a detection window, whose events lie in [0, window_us)) takes the per-event tone bank.
     """
     M, s = st.label.max_components, st.spectrum
@@ -298,8 +299,11 @@ def _blob_frequencies(chunk: EventChunk, seg: jax.Array, led_f: jax.Array, st: _
             else:  # the branch a window with blob events outside the span takes
                 tone = jax.lax.cond(outside, lambda: tone_bank(chunk, seg, led_f, M),
                                     lambda: signal_tone_bank(sig, n_tone, led_f))
-            # blob_frequency drops events outside the span as the signal does: the same bins.
-            spec = signal_blob_frequency(sig.reshape(rows, s.n_bins, s.bin_us).sum(axis=-1), n_spec[:rows], s)
+            # The binned spectrum's bins scattered from the events (blob_frequency's own signal on
+            # these rows; events outside the span dropped as in the 1 us signal): the same integer
+            # sums as the 1 us signal's reshape-sum, without reading that (rows, span_us) table again.
+            binned = binned_signal(chunk, seg, replace(s, max_blobs=rows))
+            spec = signal_blob_frequency(binned, n_spec[:rows], s)
             pad = M - rows
             return (*(jnp.pad(a, (0, pad)) for a in picked(*tone)),
                     jnp.pad(spec.freq_hz, (0, pad), constant_values=jnp.nan))
