@@ -32,6 +32,12 @@ from pathlib import Path
 
 import jax
 
+# jax's CPU lowering of every exported program first initializes its LAPACK targets from scipy's
+# cython_lapack, importing scipy.linalg: 0.15-0.19 CPU-s of a process's first program call. A
+# backend-free import, so here: a fork server that preloads this module pays it once for all of
+# its workers (bench/RESULTS.md).
+import scipy.linalg.cython_lapack  # noqa: F401
+
 import evproc
 from evproc.pipelines.programs import Program, set_runner
 

@@ -327,7 +327,8 @@ def detect_blobs_batch(windows: list[tuple[Events, int]], settings: Constellatio
     that many rows (one compiled layout per bucket; a lone window runs as one row).
     """
     s = settings
-    led_f = jnp.asarray(model.led_freqs_hz)
+    # numpy, not jnp.asarray: converting on the host compiled a copy program in every process.
+    led_f = np.asarray(model.led_freqs_hz, np.float64)
     plans = [_plan(ev, s, model.camera.width, model.camera.height, prefilter) + (t0,) for ev, t0 in windows]
     layouts = [(bucket_size(len(ev), min_size=s.min_bucket_events), cap) for ev, cap, _ in plans]
     out: list[dict] = [_window_blobs(None, s, model)] * len(windows)

@@ -192,3 +192,40 @@ def test_batch_segment_solve_identical_to_plain_jit(tmp_path, rng):
         assert set(got) == set(want)
         for k, a in want.items():
             np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(a), err_msg=k)
+
+
+def test_importing_the_program_cache_brings_lapack_for_the_fork_server():
+    # jax's lowering of an exported CPU program imports scipy.linalg for its LAPACK targets (0.15-0.19
+    # CPU-s); the fork server preloads evproc.programs, so its workers must find it imported already.
+    import subprocess
+    import sys
+
+    code = "import sys, evproc.programs; print('scipy.linalg.cython_lapack' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
+
+
+def test_detection_gets_led_frequencies_as_a_host_array(octo, monkeypatch):
+    # jnp.asarray on the host compiled a copy program in every process (the one compile of a second
+    # run that no exported program covered); the detection program takes the numpy array itself.
+    from evproc.calib import load_camera
+    from evproc.pipelines import constellation as pipe
+    from evproc.pipelines.settings import ConstellationSettings
+    from evproc.sim.marker import load_marker
+    from evproc.store import open_store
+
+    store = open_store(octo / "recording.zarr")
+    camera = load_camera(octo / "camchain.yaml", expect_width=store.width, expect_height=store.height)
+    model = pipe.model_from_marker(camera, load_marker(octo / "marker.yaml"))
+    t0 = (store.t_first_us // 20_000) * 20_000 + 40_000
+    ev = store.read_window(t0, t0 + 20_000)
+    seen = []
+    real = pipe._detect_batch
+
+    def spy(chunks, led_f, *, st):
+        seen.append(type(led_f))
+        return real(chunks, led_f, st=st)
+
+    monkeypatch.setattr(pipe, "_detect_batch", spy)
+    pipe.detect_blobs_batch([(ev, t0)], ConstellationSettings(), model)
+    assert seen and all(t is np.ndarray for t in seen)
