@@ -133,6 +133,13 @@ class BatchEstimatorSettings:
     merged_blobs: bool = True
     """Explain a blob with a neighbouring LED predicted within it and without a blob of its own as
     both LEDs' light (module docstring; a second solve, only where the first finds such a blob)."""
+    merged_refined: bool = False
+    """With ``merged_blobs``: a neighbour whose blob lies outside the merged blob's extent from its
+    predicted image (its identity on its ground reflection) counts as without a blob of its own; the
+    share's reference median leaves out the blobs a first round finds merged; and the share's
+    variance is raised by its AR(1) correlation over the run of merged blobs (:func:`_merged_share`).
+    Each is closer to the simulator's truth, but off by default: three fisheye flights' 1-sigma
+    shares went 58.1 / 74.1 / 71.3 -> 60.5 / 75.6 / 79.6 % (bench/RESULTS.md, issue 17)."""
     calibration_rounds: int = 3
     """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
@@ -251,12 +258,21 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
         # Tone coherence |S(f)|^2 / n^2 of the LED's frequency in its blobs, event-weighted (snr = |S|^2 / n).
         coherence = np.bincount(cell, np.asarray(blobs["snr"], np.float64)[keep], size).reshape(n, n_led) \
             / np.where(mask, wsum, 1.0)
-        s_all, sd_all = np.zeros((n, n_led)), np.zeros((n, n_led))
-        for col in range(n_led):
-            seen = np.flatnonzero(mask[:, col])
-            s_all[seen, col], sd_all[seen, col] = _merged_share(coherence[seen, col], settings.coherence_median_windows)
-        # Only a share beyond twice its standard deviation is taken as a merge (a 95 % test).
-        merged = _merged_neighbours(uv, area, mask, predicted_uv, s_all, mask & (s_all > 2.0 * sd_all))
+        s_all, sd_all, sd_noise = np.zeros((n, n_led)), np.zeros((n, n_led)), np.zeros((n, n_led))
+        paired = np.zeros((n, n_led), bool)
+        # With ``merged_refined`` two rounds: the LED's own merged blobs, all lower, pull its reference
+        # median down, so the second round's leaves out the blobs the first explains as merged.
+        for _ in range(2 if settings.merged_refined else 1):
+            for col in range(n_led):
+                seen = np.flatnonzero(mask[:, col])
+                s_all[seen, col], sd_all[seen, col], sd_noise[seen, col] = _merged_share(
+                    coherence[seen, col], settings.coherence_median_windows, exclude=paired[seen, col])
+            # Only a share beyond twice its standard deviation is taken as a merge (a 95 % test).
+            merged = _merged_neighbours(uv, area, mask, predicted_uv, s_all, mask & (s_all > 2.0 * sd_all),
+                                        off_image_free=settings.merged_refined)
+            if not np.any(merged[0] != np.arange(n_led)):
+                break
+            paired = merged[0] != np.arange(n_led)
     partner = np.broadcast_to(np.arange(n_led), (n, n_led)).copy()
     share, merge = np.zeros((n, n_led)), np.zeros((n, n_led, 2))
     for col in range(n_led):
@@ -296,7 +312,7 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
             # median mixes merged and own counts (dropped there, the held-out fisheye flight's
             # 1-sigma share fell from 57.6 to 54.5 %, bench/RESULTS.md, issue 17).
             gated = merged[0][seen, col] != col
-            s_hat, s_sd = s_all[seen, col], sd_all[seen, col]
+            s_hat, s_sd = s_all[seen, col], sd_noise[seen, col]
             partner[seen, col] = merged[0][seen, col]
             share[seen, col] = np.where(gated, s_hat, 0.0)
             merge[seen, col] = np.where(gated, s_sd, 0.0)[:, None] * merged[1][seen, col]
@@ -310,16 +326,24 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
 
 
 def _merged_neighbours(uv: np.ndarray, area: np.ndarray, mask: np.ndarray, predicted_uv: np.ndarray,
-                       share: np.ndarray, foreign: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                       share: np.ndarray, foreign: np.ndarray, *, off_image_free: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """(partner (N, L) int, separation (N, L, 2) px) of each identified blob: among the LEDs without
     a blob of their own whose predicted image lies within 2 sqrt(A / pi) of the blob's LED's, the
     one whose share-weighted mean with it, (1 - s) u_j + s u_i, lies nearest the centroid (partner
-    j itself and separation 0 where there is none)."""
+    j itself and separation 0 where there is none). ``off_image_free``: a neighbour whose blob lies
+    farther than that extent from its predicted image counts as without one."""
     n_led = mask.shape[1]
     gap_vec = predicted_uv[:, None, :, :] - predicted_uv[:, :, None, :]  # [k, j, i]: u_i - u_j
     gap = np.linalg.norm(gap_vec, axis=-1)
-    free = ~mask[:, None, :] & ~np.eye(n_led, dtype=bool)[None] & np.isfinite(gap)
-    near = free & foreign[:, :, None] & (gap < 2.0 * np.sqrt(area / np.pi)[:, :, None])
+    extent = 2.0 * np.sqrt(area / np.pi)
+    # A neighbour is free when it has no blob of its own at its image: its identity may sit on a
+    # blob far from it (its ground reflection, ~105 px below on the held-out fisheye flight: 26 of
+    # 121 merged blobs; bench/RESULTS.md, issue 17), which is not its light.
+    off = np.linalg.norm(uv - predicted_uv, axis=-1)  # (N, L): LED i's blob from its image
+    own = mask[:, None, :] & ((off[:, None, :] <= extent[:, :, None]) | (not off_image_free))  # [k, j, i]
+    free = ~own & ~np.eye(n_led, dtype=bool)[None] & np.isfinite(gap)
+    near = free & foreign[:, :, None] & (gap < extent[:, :, None])
     miss = predicted_uv[:, :, None, :] + share[:, :, None, None] * gap_vec - uv[:, :, None, :]
     miss = np.where(near, np.linalg.norm(miss, axis=-1), np.inf)
     best = np.argmin(miss, axis=-1)
@@ -329,22 +353,71 @@ def _merged_neighbours(uv: np.ndarray, area: np.ndarray, mask: np.ndarray, predi
     return partner, sep
 
 
-def _merged_share(coherence: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
-    """(share, its standard deviation) of a neighbour's events in an LED's blobs of tone coherence
-    ``coherence`` (M,): the LED's tone power counts only its own events, |S(f)|^2 ~ (c n_own)^2, so
-    the coherence |S(f)|^2 / n^2 falls to rho = (1 - s)^2 of the LED's own (its running median
-    over ``half`` detections each side), s = 1 - sqrt(rho); its standard deviation r / (2 sqrt(rho)),
-    r the relative spread of the coherences about that median (1.4826 MAD)."""
+def _merged_share(coherence: np.ndarray, half: int, exclude: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(share, its standard deviation, the standard deviation the solve takes) of a neighbour's
+    events in an LED's blobs of tone coherence ``coherence`` (M,): the LED's tone power counts only
+    its own events, |S(f)|^2 ~ (c n_own)^2, so the coherence |S(f)|^2 / n^2 falls to rho = (1 - s)^2
+    of the LED's own, s = 1 - sqrt(rho); its standard deviation r / (2 sqrt(rho)), r the relative
+    standard deviation of the LED's own coherence (1.4826 MAD of the deviations d = c / c_med - 1
+    above its running median c_med over ``half`` detections each side).
+
+    ``exclude`` (M,) bool: blobs a first round found merged. They are left out of the median (an
+    LED's own merges, all lower, pull it down: 27 % of LED 1's reference on the held-out fisheye
+    flight, its share 0.038 low; bench/RESULTS.md, issue 17). And the share's error is correlated
+    from detection to detection: d, whose departure from the LED's own c_med it is, has a lag-1
+    autocorrelation of 0.2-0.97 on the simulated flights (the same bench/RESULTS.md section). With
+    d modelled as AR(1) of coefficient phi (the lag-1 autocorrelation of the unmerged d), the
+    mean of m consecutive shares has f / m times their variance, f = 1 + 2 sum_(k<m) (1 - k/m)
+    phi^k (m the run of merged detections a share lies in), not 1 / m: the solve, which takes the
+    shares as independent, gets each one's variance times f (the third value), so it weighs the
+    run right. The test of a single share against 0 takes the second value, without f.
+    """
+    c = np.asarray(coherence, np.float64)
+    ex = np.zeros(c.size, bool) if exclude is None else np.asarray(exclude, bool)
     with np.errstate(all="ignore"):  # cells without a coherence: NaN, left out of the medians
-        ref = _running_median(coherence, half)
-    ratio = coherence / ref
-    dev = ratio[np.isfinite(ratio)] - 1.0
+        ref = _running_median(np.where(ex, np.nan, c), half)
+        ratio = c / ref
+    d = ratio - 1.0
+    good = np.isfinite(d) & ~ex
     # Foreign light only lowers the coherence: the spread from the deviations above the median
     # (the merged blobs below it would widen a two-sided MAD).
-    dev = dev[dev > 0]
-    spread = 1.4826 * np.median(dev) if dev.size else 0.0
+    up = d[good & (d > 0)]
+    spread = 1.4826 * np.median(up) if up.size else 0.0
     rho = np.clip(np.where(np.isfinite(ratio), ratio, 1.0), 1e-6, 1.0)
-    return 1.0 - np.sqrt(rho), spread / (2.0 * np.sqrt(rho))
+    sd = spread / (2.0 * np.sqrt(rho))
+    factor = _ar1_run_factor(ex, _lag1(d, np.flatnonzero(good), spread)) if ex.any() else np.ones(c.size)
+    return 1.0 - np.sqrt(rho), sd, sd * np.sqrt(factor)
+
+
+_MAX_PHI = 0.98  # the AR(1) coefficient at most: its effective-sample factor (1 + phi) / (1 - phi) stays under 100
+
+
+def _lag1(d: np.ndarray, good: np.ndarray, spread: float) -> float:
+    """Lag-1 autocorrelation of d (M,) over consecutive detections both in ``good`` (indices),
+    clipped to [0, _MAX_PHI]; d winsorised at 3 ``spread`` (an unflagged merge is an outlier)."""
+    both = good[:-1][np.diff(good) == 1]
+    if both.size < 5 or not spread > 0:
+        return 0.0
+    x = np.clip(d, -3 * spread, 3 * spread)
+    a, b = x[both], x[both + 1]
+    den = np.sqrt(np.sum((a - a.mean()) ** 2) * np.sum((b - b.mean()) ** 2))
+    return float(np.clip(np.sum((a - a.mean()) * (b - b.mean())) / den, 0.0, _MAX_PHI)) if den > 0 else 0.0
+
+
+def _ar1_run_factor(run: np.ndarray, phi: float) -> np.ndarray:
+    """(M,) f = 1 + 2 sum_(k<m) (1 - k/m) phi^k of the run of consecutive True ``run`` (M,) bool each
+    detection lies in (m its length; 1 outside runs): the variance of the mean of m AR(1) samples
+    of coefficient phi, relative to m independent ones."""
+    f = np.ones(run.size)
+    if phi <= 0:
+        return f
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], run.astype(np.int8), [0]])))
+    for lo, hi in zip(edges[::2], edges[1::2]):
+        m = hi - lo
+        k = np.arange(1, m)
+        f[lo:hi] = 1.0 + 2.0 * np.sum((1.0 - k / m) * phi**k)
+    return f
 
 
 _CHAIN_LOOKBACK = 64  # earlier valid poses a pose may follow in the consistent chain

@@ -238,3 +238,59 @@ def test_a_blob_of_two_merged_leds_is_explained_as_both(rng):
     assert np.all(again.partner[:100] == np.arange(4))  # blobs seen apart stay single
     # One blob for two LEDs carries less than two blobs apart: 1.5x their error here, 8x without the pair.
     assert err[True] < 2 * err["apart"] and err[False] > 3 * err[True], err
+
+
+def test_the_share_reference_leaves_out_the_leds_own_merged_blobs(rng):
+    """A run of 80 merged blobs (share 0.25: coherence (1 - 0.25)^2 of the LED's own, which varies
+    by 5 %) is 40 % of the +-100-detection median around it: that median falls and the share comes
+    out low. Left out (the blobs a first round found merged), the share is right."""
+    m = 300
+    coherence = 0.6 * (1 + 0.05 * rng.normal(size=m))
+    run = np.zeros(m, bool)
+    run[120:200] = True
+    coherence[run] *= (1 - 0.25) ** 2
+    old, _, _ = batch._merged_share(coherence, 100)
+    new, _, _ = batch._merged_share(coherence, 100, exclude=run)
+    assert np.median(old[run]) < 0.25 - 0.015
+    np.testing.assert_allclose(np.median(new[run]), 0.25, atol=0.007)
+
+
+def test_the_shares_of_a_merged_run_carry_their_ar1_correlation(rng):
+    """The LED's own coherence departs from its median as an AR(1) series (phi 0.8): the shares of
+    a run of m merged blobs share that error, so the variance the solve takes is the single share's
+    times f = (1 / m) sum_(i, j) phi^|i - j| (the variance of their mean over that of m white ones),
+    and outside merged runs nothing changes."""
+    phi, m = 0.8, 30
+    i = np.arange(m)
+    f_exact = np.sum(phi ** np.abs(i[:, None] - i[None, :])) / m
+    run = np.zeros(50, bool)
+    run[10:10 + m] = True
+    f = batch._ar1_run_factor(run, phi)
+    np.testing.assert_allclose(f[run], f_exact, rtol=1e-12)
+    np.testing.assert_array_equal(f[~run], 1.0)
+    n = 4000
+    d = np.zeros(n)
+    e = rng.normal(scale=0.03 * np.sqrt(1 - phi**2), size=n)
+    for k in range(1, n):
+        d[k] = phi * d[k - 1] + e[k]
+    coherence = 0.6 * (1 + d)
+    ex = np.zeros(n, bool)
+    ex[2000:2000 + m] = True
+    _, sd, sd_solve = batch._merged_share(coherence, 100, exclude=ex)
+    np.testing.assert_allclose(np.median(sd_solve[ex] / sd[ex]), np.sqrt(f_exact), rtol=0.1)
+    np.testing.assert_array_equal(sd_solve[~ex], sd[~ex])
+
+
+def test_a_neighbour_whose_identity_sits_on_its_reflection_is_taken_as_merged():
+    """LED 1's light merged into LED 0's blob (share 0.25 of a 3 px separation), while LED 1's
+    identity went to its ground reflection 105 px below: with ``off_image_free`` that blob, far from
+    LED 1's image, is not LED 1's own, so LED 1 is LED 0's partner; without it LED 0 stays single."""
+    pred = np.array([[[100.0, 100.0], [103.0, 100.0]]])
+    uv = np.array([[[100.75, 100.0], [103.0, 205.0]]])
+    area, mask = np.array([[30.0, 12.0]]), np.ones((1, 2), bool)
+    share, foreign = np.array([[0.25, 0.0]]), np.array([[True, False]])
+    partner, sep = batch._merged_neighbours(uv, area, mask, pred, share, foreign, off_image_free=True)
+    np.testing.assert_array_equal(partner, [[1, 1]])
+    np.testing.assert_allclose(sep[0, 0], [3.0, 0.0])
+    partner, _ = batch._merged_neighbours(uv, area, mask, pred, share, foreign)
+    np.testing.assert_array_equal(partner, [[0, 1]])
