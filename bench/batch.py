@@ -12,7 +12,8 @@ both estimators report; visibility.csv):
   pose (the goal: batch no worse), and each estimator's own median over its own 3-LED windows;
 - within 1 sigma: the share of per-axis position errors (camera x, y, z, pooled) within the
   reported per-axis 1-sigma, |e_i| <= sigma_i (68.3 % for calibrated Gaussian errors; goal
-  60-75 %), overall and by LEDs seen; and the share of distance errors within sigma_distance_m;
+  60-75 %), overall and by LEDs seen, with its standard error from the windows' autocorrelation
+  (:func:`coverage_spread`); and the share of distance errors within sigma_distance_m;
 - time: the whole ``evproc run`` of the window estimator (the anchor, same run) and the batch
   estimation on top of it, on its first call in the process and warm.
 
@@ -89,7 +90,29 @@ def _figures(rows: dict, sim: Path, all_t_us: np.ndarray) -> dict:
                                                  float(np.mean(inside[rows["n_leds"] == k])))
                                         for k in np.unique(rows["n_leds"])}
         out["within_1sigma_distance"] = float(np.mean(np.abs(d_err) <= rows["sigma_distance_m"]))
+        out["within_1sigma_se"], out["n_eff"] = coverage_spread(inside)
     return out
+
+
+def coverage_spread(inside: np.ndarray) -> tuple[float, float]:
+    """(standard error of the within-1-sigma share, effective number of windows) of ``inside``
+    (N, 3) bool in window order. The share is the mean of y_k (each window's share of its 3 axes);
+    neighbouring windows' errors are correlated through the motion prior, so Var(mean) = Var(y) / N
+    times 1 + 2 sum_k rho_k (rho_k: y's autocorrelation at lag k, summed up to its first lag <= 0,
+    Geyer's initial positive sequence), and N_eff = N / (1 + 2 sum_k rho_k)."""
+    y = inside.mean(axis=1)
+    n = y.size
+    c = y - y.mean()
+    var = float(np.mean(c * c))
+    if n < 3 or var == 0:
+        return 0.0, float(n)
+    tau = 1.0
+    for k in range(1, n // 2):
+        rho = float(np.mean(c[:-k] * c[k:])) / var
+        if rho <= 0:
+            break
+        tau += 2 * rho
+    return float(np.sqrt(var * tau / n)), n / tau
 
 
 def _common_3led_median(fw: dict, fb: dict) -> tuple[float, float, int]:
@@ -146,7 +169,8 @@ def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *
                 f"3-LED median {f['median_3led_m']:.4f} m")
         if "within_1sigma" in f:
             by = ", ".join(f"{k} LEDs {100 * v:.0f} % of {n}" for k, (n, v) in f["within_1sigma_by_leds"].items())
-            line += (f"  within 1 sigma (per axis) {100 * f['within_1sigma']:.1f} % ({by}); "
+            line += (f"  within 1 sigma (per axis) {100 * f['within_1sigma']:.1f} +- {100 * f['within_1sigma_se']:.1f} % "
+                     f"(N_eff {f['n_eff']:.0f}; {by}); "
                      f"distance {100 * f['within_1sigma_distance']:.1f} %")
         print(line)
     print(f"  3-LED median on the {n3} windows both have: window {mw:.4f} m, batch {mb:.4f} m")
