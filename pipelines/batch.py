@@ -138,8 +138,9 @@ class BatchEstimatorSettings:
     predicted image (its identity on its ground reflection) counts as without a blob of its own; the
     share's reference median leaves out the blobs a first round finds merged; and the share's
     variance is raised by its AR(1) correlation over the run of merged blobs (:func:`_merged_share`).
-    Each is closer to the simulator's truth, but off by default: three fisheye flights' 1-sigma
-    shares went 58.1 / 74.1 / 71.3 -> 60.5 / 75.6 / 79.6 % (bench/RESULTS.md, issue 17)."""
+    Each is closer to the simulator's truth, but off by default: four fisheye flights' 1-sigma
+    shares went 58.1 / 74.1 / 71.3 / 77.1 -> 60.5 / 75.6 / 79.6 / 83.7 % (each +- 7-11; bench/RESULTS.md,
+    issue 17)."""
     calibration_rounds: int = 3
     """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
