@@ -19,7 +19,8 @@ both estimators report; visibility.csv):
 
 ``--reuse`` takes the per-window results of an earlier run in ``--out`` (its kept chunks) instead
 of running ``evproc run`` again, so an estimator variant costs seconds (no run time then);
-``--no-merged-blobs`` solves without the merged-LED-blob pass (``batch.merged_blobs``).
+``--no-merged-blobs`` solves without the merged-LED-blob pass (``batch.merged_blobs``),
+``--no-init-roots`` initialises from the per-window poses only (``batch.init_roots``).
 
 ``--cli`` instead times ``evproc run --estimator window`` and ``--estimator batch`` as separate
 processes on the same flight (wall and CPU-s of each, alternating, ``--repeat`` times), the cost
@@ -136,14 +137,15 @@ def _simulated(lens: str, duration_s: float, seed: int, range_m: float, root: Pa
 
 
 def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *, reuse: bool = False,
-          merged_blobs: bool = True) -> None:
+          merged_blobs: bool = True, init_roots: bool = True) -> None:
     sim = _simulated(lens, duration_s, seed, range_m, root)
     out = sim.with_name(sim.name[:-4] + "-run")
     config = RunConfig(output=out, camera=sim / "camchain.yaml", pipeline="constellation",
                        recording=sim / "recording.zarr", marker=sim / "marker.yaml", overwrite=True,
                        estimator="window", schedule=ScheduleSettings(n_workers=0, progress=False),
                        outputs=OutputSettings(keep_chunks=True))
-    config = dataclasses.replace(config, batch=dataclasses.replace(config.batch, merged_blobs=merged_blobs))
+    config = dataclasses.replace(config, batch=dataclasses.replace(config.batch, merged_blobs=merged_blobs,
+                                                                      init_roots=init_roots))
     chunks = sorted((out / "chunks").glob("chunk-*.npz"))
     if reuse and chunks:
         run_s = float("nan")
@@ -158,7 +160,7 @@ def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *
     for _ in range(2):
         t0 = time.perf_counter()
         batch = estimate_batch(dict(poses), blobs, model=task.kwargs["model"], step_us=step_us,
-                               settings=config.batch, schedule=config.schedule)
+                               settings=config.batch, schedule=config.schedule, pose=config.constellation.pose)
         times.append(time.perf_counter() - t0)
     fw, fb = _figures(window, sim, poses["t_us"]), _figures(batch, sim, poses["t_us"])
     mw, mb, n3 = _common_3led_median(fw, fb)
@@ -218,6 +220,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="work folder (default: a temporary one)")
     ap.add_argument("--reuse", action="store_true", help="reuse an earlier run's kept chunks in --out")
     ap.add_argument("--no-merged-blobs", action="store_true", help="solve without the merged-LED-blob pass")
+    ap.add_argument("--no-init-roots", action="store_true",
+                    help="initialise from the per-window poses, not every P3P root (batch.init_roots)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
@@ -226,7 +230,7 @@ def main() -> None:
                 cli_cost(lens, args.duration, args.seed, args.range, root, args.repeat)
             else:
                 bench(lens, args.duration, args.seed, args.range, root, reuse=args.reuse,
-                      merged_blobs=not args.no_merged_blobs)
+                      merged_blobs=not args.no_merged_blobs, init_roots=not args.no_init_roots)
 
 
 if __name__ == "__main__":

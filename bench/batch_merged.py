@@ -69,7 +69,8 @@ def kept_run(args: argparse.Namespace) -> SimpleNamespace:
     task, _, step_us, _ = build_task(config)
     model, st = task.kwargs["model"], config.batch
     poses, blobs = split_table(merge_tables(sorted((out / "chunks").glob("chunk-*.npz"))))
-    prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, st)
+    prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, st, model=model,
+                               pose=config.constellation.pose)
     gt = np.loadtxt(sim / "gt_camera.tum")
     ts = prob.t_us * 1e-6
     pos = np.stack([np.interp(ts, gt[:, 0], gt[:, a]) for a in (1, 2, 3)], axis=1)

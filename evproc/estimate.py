@@ -17,6 +17,7 @@ from evproc.cluster.segments import map_items
 from evproc.kernels.batch_pose import State
 from evproc.kernels.camera import Camera
 from evproc.pipelines import batch
+from evproc.pipelines.settings import PoseSettings
 
 
 @dataclass(frozen=True)
@@ -56,11 +57,12 @@ def solve_flight(prob: batch.FlightProblem, *, camera: Camera, points_m: np.ndar
 
 
 def estimate_batch(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], *, model, step_us: int,
-                   settings: batch.BatchEstimatorSettings, schedule: ScheduleSettings | None = None
-                   ) -> dict[str, np.ndarray]:
+                   settings: batch.BatchEstimatorSettings, schedule: ScheduleSettings | None = None,
+                   pose: PoseSettings | None = None) -> dict[str, np.ndarray]:
     """poses.parquet rows (without ``valid``) of the batch estimate; per-window columns and
-    ``model`` (a ConstellationModel) as the constellation pipeline produces them."""
-    prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, settings)
+    ``model`` (a ConstellationModel) as the constellation pipeline produces them, ``pose`` its
+    per-window solver's settings (None: the defaults)."""
+    prob = batch.build_problem(poses, blobs, model.led_ids, model.led_freqs_hz, settings, model=model, pose=pose)
     keep_cols = ("t_us", "window_t0_us", "window_t1_us", "roll_rad", "pitch_rad")
     if prob is None:  # no per-window pose to start from, or no LED at all: nothing to estimate
         rows = {k: v[:0] for k, v in poses.items() if k != "valid"}

@@ -260,7 +260,7 @@ def _run_locked(config: RunConfig, out: Path, say: Callable[[str], None], start:
         from evproc.estimate import estimate_batch
 
         poses = estimate_batch(poses, blobs, model=task.kwargs["model"], step_us=step_us, settings=config.batch,
-                               schedule=config.schedule)
+                               schedule=config.schedule, pose=config.constellation.pose)
     else:
         poses = _postprocess(poses, config)
     order = np.lexsort((blobs["x_px"], blobs["y_px"], blobs["cam"], blobs["t_us"]))

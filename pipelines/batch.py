@@ -46,7 +46,8 @@ further noise direction. Of several such neighbours, the one whose share-weighte
 the centroid (at the first solve) is taken: a neighbour hidden by the airframe often projects as
 near.
 
-The per-window poses that agree with their neighbours (a running median) initialise the solver,
+The solver starts from the path through the windows' pose hypotheses (every P3P root of a 3-LED
+window, the per-window pose of a 4+-LED one) that moves least (:mod:`evproc.pipelines.batch_init`),
 interpolated in time between them (linear positions, slerp attitudes) and held at the ends.
 
 Windows from the first to the last one with an identified LED get a pose; those farther than
@@ -62,12 +63,13 @@ from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from evproc.errors import PipelineError
 from evproc.kernels.batch_pose import BatchSettings, Problem, Solution, State, solve_batch
 from evproc.kernels.camera import Camera, project
+from evproc.pipelines.batch_init import hypotheses, initial_states
 from evproc.pipelines.programs import program
+from evproc.pipelines.settings import PoseSettings
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
 
 _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
@@ -158,6 +160,14 @@ class BatchEstimatorSettings:
     information reaches through the motion prior; see docs/run.md)."""
     pad_windows: int = 256
     """Windows per segment are padded to a multiple of this (compiled programs are reused), windows."""
+    init_roots: bool = True
+    """Initialise from every P3P root of the 3-LED windows, the path through them that moves least
+    (:mod:`evproc.pipelines.batch_init`); False: from the per-window solver's one pose per window
+    (the one it ranks first), along the same path."""
+    init_alternative_cost: float = 0.1
+    """Cost of keeping, in one window, a P3P root other than the per-window solver's pick, in units
+    of a dropped window (:mod:`evproc.pipelines.batch_init`): a run of picks that needs two moves of
+    the full reach to join its neighbours is left for the other roots when shorter than 2 / this, 1."""
     init_max_speed_mps: float = 10.0
     """Fastest plausible motion between two per-window poses that initialise the solver, m/s."""
     init_tolerance: float = 0.1
@@ -421,70 +431,23 @@ def _ar1_run_factor(run: np.ndarray, phi: float) -> np.ndarray:
     return f
 
 
-_CHAIN_LOOKBACK = 64  # earlier valid poses a pose may follow in the consistent chain
-
-
-def _consistent(ts: np.ndarray, xyz: np.ndarray, valid: np.ndarray, settings: "BatchEstimatorSettings") -> np.ndarray:
-    """The longest chain of valid poses in which each follows its predecessor (one of the
-    ``_CHAIN_LOOKBACK`` valid poses before it) within ``init_max_speed_mps`` times the time between
-    them plus ``init_tolerance`` of its distance (at least ``init_min_jump_m``).
-
-    P3P's roots fit three LEDs exactly, so a wrong root (a mirror pose, often a tenth of the true
-    distance) is told apart only by continuity. A running median fails where wrong roots come in
-    runs interleaved with right ones (it lands between the two); the chain, found by dynamic
-    programming, keeps the majority branch and drops every pose that would need an implausible jump.
-    """
-    idx = np.flatnonzero(valid)
-    ok = np.zeros_like(valid)
-    if idx.size == 0:
-        return ok
-    t, p = ts[idx], xyz[idx]
-    dist = np.linalg.norm(p, axis=1)
-    best = np.ones(idx.size, np.int64)
-    prev = np.full(idx.size, -1)
-    for i in range(1, idx.size):
-        j = np.arange(max(0, i - _CHAIN_LOOKBACK), i)
-        tol = np.maximum(settings.init_min_jump_m, settings.init_tolerance * dist[i])
-        reach = settings.init_max_speed_mps * (t[i] - t[j]) + tol
-        fits = np.linalg.norm(p[j] - p[i], axis=1) <= reach
-        if fits.any():
-            k = j[fits][np.argmax(best[j[fits]])]
-            best[i], prev[i] = best[k] + 1, k
-    i = int(np.argmax(best))
-    while i >= 0:
-        ok[idx[i]] = True
-        i = int(prev[i])
-    return ok
-
-
-def initial_states(t_us: np.ndarray, poses: dict[str, np.ndarray], settings: "BatchEstimatorSettings") -> State | None:
-    """Per-window initial states from the consistent per-window poses (None when there is none)."""
-    xyz = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
-    valid = np.asarray(poses["valid"], bool) & np.all(np.isfinite(xyz), axis=1)
-    ts = t_us.astype(np.float64) * 1e-6
-    idx = np.flatnonzero(_consistent(ts, xyz, valid, settings)) if valid.any() else np.zeros(0, int)
-    if idx.size == 0:
-        return None
-    t = np.stack([np.interp(ts, ts[idx], xyz[idx, a]) for a in range(3)], axis=1)
-    q = np.stack([poses[c][idx] for c in ("qx", "qy", "qz", "qw")], axis=1)
-    if idx.size == 1:
-        R = np.repeat(Rotation.from_quat(q).as_matrix(), len(ts), axis=0)
-    else:
-        R = Slerp(ts[idx], Rotation.from_quat(q))(np.clip(ts, ts[idx[0]], ts[idx[-1]])).as_matrix()
-    v = np.gradient(t, ts, axis=0) if len(ts) > 1 else np.zeros_like(t)
-    zero = np.zeros_like(t)
-    return State(t, R, v, zero, zero, zero)
-
-
 def build_problem(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], led_ids: np.ndarray,
-                  led_freqs_hz: np.ndarray, settings: BatchEstimatorSettings) -> FlightProblem | None:
-    """The flight's problem from merged per-window pose rows and detections (None: nothing to solve)."""
+                  led_freqs_hz: np.ndarray, settings: BatchEstimatorSettings, *, model=None,
+                  pose: PoseSettings | None = None) -> FlightProblem | None:
+    """The flight's problem from merged per-window pose rows and detections (None: nothing to solve).
+    With ``model`` (a ConstellationModel: camera, LED positions and normals) and ``settings.init_roots``
+    the initial states follow every P3P root of the 3-LED windows (:mod:`evproc.pipelines.batch_init`;
+    ``pose``: the per-window solver's settings, its visibility test), else the per-window poses."""
     t_us = np.asarray(poses["t_us"], np.int64)
     if t_us.size > 1 and np.any(np.diff(t_us) <= 0):
         raise PipelineError("batch: pose rows must be in strictly increasing time order")
     window_us = np.asarray(poses["window_t1_us"], np.int64) - np.asarray(poses["window_t0_us"], np.int64)
     meas = measurements(t_us, window_us, blobs, np.asarray(led_ids), np.asarray(led_freqs_hz, np.float64), settings)
-    init = initial_states(t_us, poses, settings)
+    roots = None
+    if model is not None and settings.init_roots:
+        roots = hypotheses(poses, meas.uv, meas.mask, model.camera, np.asarray(model.led_positions_m, np.float64),
+                           np.asarray(model.led_normals, np.float64), pose or PoseSettings())
+    init = initial_states(t_us, poses, settings, roots)
     if init is None or not meas.mask.any():
         return None
     return FlightProblem(t_us=t_us, uv=meas.uv, sigma_px=meas.sigma_px, along_px=meas.along_px, mask=meas.mask,

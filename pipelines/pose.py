@@ -133,6 +133,52 @@ def _solve(camera: Camera, pixels, points, normals, used, min_facing_cos, max_re
     return found, Rb, tb, rms_b, ambiguous, so3.from_matrix(Rb)
 
 
+@program()
+def _roots(camera: Camera, pixels, points, normals, used, min_facing_cos):
+    """Every P3P root of every LED triple of W windows ((W, N, 2) pixels, (W, N) ``used``) that
+    passes :func:`_scores`' visibility test (over the used LEDs): (R (W, H, 3, 3), t (W, H, 3),
+    plausible (W, H)), H = 4 C(N, 3)."""
+    N = points.shape[0]
+    triples = np.array(list(combinations(range(N), 3)))
+
+    def one(px, use):
+        bearings, ok_px = unproject(camera, px)
+        R, t, ok = p3p(bearings[triples], points[triples])
+        ok &= jnp.all(use[triples], axis=1)[:, None]
+        R, t, ok = R.reshape(-1, 3, 3), t.reshape(-1, 3), ok.reshape(-1)
+        _, plausible, _ = _scores(camera, R, t, px, points, normals, use, min_facing_cos)
+        return R, t, plausible & ok & jnp.all(ok_px | ~use)
+
+    return jax.vmap(one)(pixels, used)
+
+
+def p3p_roots(camera: Camera, pixels: np.ndarray, used: np.ndarray, points_body: np.ndarray,
+              normals_body: np.ndarray, settings: PoseSettings, *, pad_windows: int = 64
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All plausible P3P poses of W windows that see exactly 3 LEDs: ``pixels`` (W, L, 2) px of the
+    marker's L LEDs, ``used`` (W, L) bool (3 True per row). Returns (R (W, 4, 3, 3), t (W, 4, 3),
+    ok (W, 4)): P3P's up to four roots (Ding et al. 2023) that put every LED in front of the camera,
+    inside the lens's domain and facing it (``settings.min_facing_cos``), in P3P's order (no
+    meaning). :func:`solve_constellation` keeps one of them (the most squarely facing); all of them
+    reproject the three LEDs exactly, so only the motion between windows tells them apart
+    (:mod:`evproc.pipelines.batch_init`). Windows are padded to a multiple of ``pad_windows``
+    (one compiled program per size)."""
+    pixels, used = np.asarray(pixels, np.float64), np.asarray(used, bool)
+    w, n_led = used.shape
+    if np.any(used.sum(axis=1) != 3):
+        raise ValueError("p3p_roots: every window must use exactly 3 LEDs")
+    size = max(-(-w // pad_windows) * pad_windows, pad_windows)
+    px = np.concatenate([pixels, np.zeros((size - w, n_led, 2))])
+    use = np.concatenate([used, np.tile(np.arange(n_led) < 3, (size - w, 1))])
+    R, t, ok = jax.device_get(_roots(camera, px, np.asarray(points_body, np.float64),
+                                     np.asarray(normals_body, np.float64), use, settings.min_facing_cos))
+    R, t, ok = R[:w], t[:w], ok[:w]
+    # One LED triple per window is used: at most its 4 roots are ok; keep those 4 slots.
+    slot = np.argsort(~ok, axis=1, kind="stable")[:, :4]
+    take = np.take_along_axis
+    return take(R, slot[..., None, None], axis=1), take(t, slot[..., None], axis=1), take(ok, slot, axis=1)
+
+
 def solve_constellation(camera: Camera, pixels: np.ndarray, points_body: np.ndarray, normals_body: np.ndarray,
                         settings: PoseSettings, *, pad_to: int | None = None) -> Pose | None:
     """Best pose from (n, 2) identified centroids (px) and their (n, 3) LED positions/normals, n >= 3.
