@@ -69,7 +69,8 @@ def best_path(ts: np.ndarray, xyz: np.ndarray, ok: np.ndarray, settings: "BatchE
     node = np.zeros(good.shape) if node_cost is None else np.take_along_axis(node_cost[idx], order, axis=1)
     t = ts[idx]
     m = idx.size
-    tol = np.maximum(settings.init_min_jump_m, settings.init_tolerance * np.linalg.norm(np.where(good[..., None], p, 0), axis=2))
+    dist = np.linalg.norm(np.where(good[..., None], p, 0), axis=2)
+    tol = np.maximum(settings.init_min_jump_m, settings.init_tolerance * dist)
     cost = np.full((m, k_max), np.inf)
     back = np.full((m, k_max, 2), -1)
     for i in range(m):

@@ -160,8 +160,8 @@ def p3p_roots(camera: Camera, pixels: np.ndarray, used: np.ndarray, points_body:
     ok (W, 4)): P3P's up to four roots (Ding et al. 2023) that put every LED in front of the camera,
     inside the lens's domain and facing it (``settings.min_facing_cos``), in P3P's order (no
     meaning). :func:`solve_constellation` keeps one of them (the most squarely facing); all of them
-    reproject the three LEDs exactly, so only the motion between windows tells them apart
-    (:mod:`evproc.pipelines.batch_init`). Windows are padded to a multiple of ``pad_windows``
+    reproject the three LEDs exactly, so only that facing rank and the motion between windows tell
+    them apart (:mod:`evproc.pipelines.batch_init`). Windows are padded to a multiple of ``pad_windows``
     (one compiled program per size)."""
     pixels, used = np.asarray(pixels, np.float64), np.asarray(used, bool)
     w, n_led = used.shape
