@@ -12,13 +12,15 @@ both estimators report; visibility.csv):
   pose (the goal: batch no worse), and each estimator's own median over its own 3-LED windows;
 - within 1 sigma: the share of per-axis position errors (camera x, y, z, pooled) within the
   reported per-axis 1-sigma, |e_i| <= sigma_i (68.3 % for calibrated Gaussian errors; goal
-  60-75 %), overall and by LEDs seen; and the share of distance errors within sigma_distance_m;
+  60-75 %), overall and by LEDs seen, with its standard error from the windows' autocorrelation
+  (:func:`coverage_spread`); and the share of distance errors within sigma_distance_m;
 - time: the whole ``evproc run`` of the window estimator (the anchor, same run) and the batch
   estimation on top of it, on its first call in the process and warm.
 
 ``--reuse`` takes the per-window results of an earlier run in ``--out`` (its kept chunks) instead
 of running ``evproc run`` again, so an estimator variant costs seconds (no run time then);
-``--no-merged-blobs`` solves without the merged-LED-blob pass (``batch.merged_blobs``).
+``--no-merged-blobs`` solves without the merged-LED-blob pass (``batch.merged_blobs``),
+``--no-init-roots`` initialises from the per-window poses only (``batch.init_roots``).
 
 ``--cli`` instead times ``evproc run --estimator window`` and ``--estimator batch`` as separate
 processes on the same flight (wall and CPU-s of each, alternating, ``--repeat`` times), the cost
@@ -89,7 +91,29 @@ def _figures(rows: dict, sim: Path, all_t_us: np.ndarray) -> dict:
                                                  float(np.mean(inside[rows["n_leds"] == k])))
                                         for k in np.unique(rows["n_leds"])}
         out["within_1sigma_distance"] = float(np.mean(np.abs(d_err) <= rows["sigma_distance_m"]))
+        out["within_1sigma_se"], out["n_eff"] = coverage_spread(inside)
     return out
+
+
+def coverage_spread(inside: np.ndarray) -> tuple[float, float]:
+    """(standard error of the within-1-sigma share, effective number of windows) of ``inside``
+    (N, 3) bool in window order. The share is the mean of y_k (each window's share of its 3 axes);
+    neighbouring windows' errors are correlated through the motion prior, so Var(mean) = Var(y) / N
+    times 1 + 2 sum_k rho_k (rho_k: y's autocorrelation at lag k, summed up to its first lag <= 0,
+    Geyer's initial positive sequence), and N_eff = N / (1 + 2 sum_k rho_k)."""
+    y = inside.mean(axis=1)
+    n = y.size
+    c = y - y.mean()
+    var = float(np.mean(c * c))
+    if n < 3 or var == 0:
+        return 0.0, float(n)
+    tau = 1.0
+    for k in range(1, n // 2):
+        rho = float(np.mean(c[:-k] * c[k:])) / var
+        if rho <= 0:
+            break
+        tau += 2 * rho
+    return float(np.sqrt(var * tau / n)), n / tau
 
 
 def _common_3led_median(fw: dict, fb: dict) -> tuple[float, float, int]:
@@ -113,14 +137,15 @@ def _simulated(lens: str, duration_s: float, seed: int, range_m: float, root: Pa
 
 
 def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *, reuse: bool = False,
-          merged_blobs: bool = True) -> None:
+          merged_blobs: bool = True, init_roots: bool = True) -> None:
     sim = _simulated(lens, duration_s, seed, range_m, root)
     out = sim.with_name(sim.name[:-4] + "-run")
     config = RunConfig(output=out, camera=sim / "camchain.yaml", pipeline="constellation",
                        recording=sim / "recording.zarr", marker=sim / "marker.yaml", overwrite=True,
                        estimator="window", schedule=ScheduleSettings(n_workers=0, progress=False),
                        outputs=OutputSettings(keep_chunks=True))
-    config = dataclasses.replace(config, batch=dataclasses.replace(config.batch, merged_blobs=merged_blobs))
+    config = dataclasses.replace(config, batch=dataclasses.replace(config.batch, merged_blobs=merged_blobs,
+                                                                      init_roots=init_roots))
     chunks = sorted((out / "chunks").glob("chunk-*.npz"))
     if reuse and chunks:
         run_s = float("nan")
@@ -135,7 +160,7 @@ def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *
     for _ in range(2):
         t0 = time.perf_counter()
         batch = estimate_batch(dict(poses), blobs, model=task.kwargs["model"], step_us=step_us,
-                               settings=config.batch, schedule=config.schedule)
+                               settings=config.batch, schedule=config.schedule, pose=config.constellation.pose)
         times.append(time.perf_counter() - t0)
     fw, fb = _figures(window, sim, poses["t_us"]), _figures(batch, sim, poses["t_us"])
     mw, mb, n3 = _common_3led_median(fw, fb)
@@ -146,7 +171,8 @@ def bench(lens: str, duration_s: float, seed: int, range_m: float, root: Path, *
                 f"3-LED median {f['median_3led_m']:.4f} m")
         if "within_1sigma" in f:
             by = ", ".join(f"{k} LEDs {100 * v:.0f} % of {n}" for k, (n, v) in f["within_1sigma_by_leds"].items())
-            line += (f"  within 1 sigma (per axis) {100 * f['within_1sigma']:.1f} % ({by}); "
+            line += (f"  within 1 sigma (per axis) {100 * f['within_1sigma']:.1f} +- {100 * f['within_1sigma_se']:.1f} % "
+                     f"(N_eff {f['n_eff']:.0f}; {by}); "
                      f"distance {100 * f['within_1sigma_distance']:.1f} %")
         print(line)
     print(f"  3-LED median on the {n3} windows both have: window {mw:.4f} m, batch {mb:.4f} m")
@@ -194,6 +220,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="work folder (default: a temporary one)")
     ap.add_argument("--reuse", action="store_true", help="reuse an earlier run's kept chunks in --out")
     ap.add_argument("--no-merged-blobs", action="store_true", help="solve without the merged-LED-blob pass")
+    ap.add_argument("--no-init-roots", action="store_true",
+                    help="initialise from the per-window poses, not every P3P root (batch.init_roots)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
@@ -202,7 +230,7 @@ def main() -> None:
                 cli_cost(lens, args.duration, args.seed, args.range, root, args.repeat)
             else:
                 bench(lens, args.duration, args.seed, args.range, root, reuse=args.reuse,
-                      merged_blobs=not args.no_merged_blobs)
+                      merged_blobs=not args.no_merged_blobs, init_roots=not args.no_init_roots)
 
 
 if __name__ == "__main__":

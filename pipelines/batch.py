@@ -46,7 +46,8 @@ further noise direction. Of several such neighbours, the one whose share-weighte
 the centroid (at the first solve) is taken: a neighbour hidden by the airframe often projects as
 near.
 
-The per-window poses that agree with their neighbours (a running median) initialise the solver,
+The solver starts from the path through the windows' pose hypotheses (every P3P root of a 3-LED
+window, the per-window pose of a 4+-LED one) that moves least (:mod:`evproc.pipelines.batch_init`),
 interpolated in time between them (linear positions, slerp attitudes) and held at the ends.
 
 Windows from the first to the last one with an identified LED get a pose; those farther than
@@ -62,12 +63,13 @@ from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from evproc.errors import PipelineError
 from evproc.kernels.batch_pose import BatchSettings, Problem, Solution, State, solve_batch
 from evproc.kernels.camera import Camera, project
+from evproc.pipelines.batch_init import hypotheses, initial_states
 from evproc.pipelines.programs import program
+from evproc.pipelines.settings import PoseSettings
 from evproc.pipelines.temporal import FLAG_AMBIGUOUS, FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
 
 _MIN_REDUNDANCY = 20.0  # rows of redundancy below which a variance factor is too noisy to use
@@ -133,6 +135,14 @@ class BatchEstimatorSettings:
     merged_blobs: bool = True
     """Explain a blob with a neighbouring LED predicted within it and without a blob of its own as
     both LEDs' light (module docstring; a second solve, only where the first finds such a blob)."""
+    merged_refined: bool = False
+    """With ``merged_blobs``: a neighbour whose blob lies outside the merged blob's extent from its
+    predicted image (its identity on its ground reflection) counts as without a blob of its own; the
+    share's reference median leaves out the blobs a first round finds merged; and the share's
+    variance is raised by its AR(1) correlation over the run of merged blobs (:func:`_merged_share`).
+    Each is closer to the simulator's truth, but off by default: four fisheye flights' 1-sigma
+    shares went 58.1 / 74.1 / 71.3 / 77.1 -> 60.5 / 75.6 / 79.6 / 83.7 % (each +- 7-11; bench/RESULTS.md,
+    issue 17)."""
     calibration_rounds: int = 3
     """Rounds of variance-component estimation: each re-solves with the pixel noise scaled up by the
     measurements' chi^2 / redundancy where that exceeds 1 (Foerstner 1979), so noisier data than
@@ -150,6 +160,14 @@ class BatchEstimatorSettings:
     information reaches through the motion prior; see docs/run.md)."""
     pad_windows: int = 256
     """Windows per segment are padded to a multiple of this (compiled programs are reused), windows."""
+    init_roots: bool = True
+    """Initialise from every P3P root of the 3-LED windows, the path through them that moves least
+    (:mod:`evproc.pipelines.batch_init`); False: from the per-window solver's one pose per window
+    (the one it ranks first), along the same path."""
+    init_alternative_cost: float = 0.1
+    """Cost of keeping, in one window, a P3P root other than the per-window solver's pick, in units
+    of a dropped window (:mod:`evproc.pipelines.batch_init`): a run of picks that needs two moves of
+    the full reach to join its neighbours is left for the other roots when shorter than 2 / this, 1."""
     init_max_speed_mps: float = 10.0
     """Fastest plausible motion between two per-window poses that initialise the solver, m/s."""
     init_tolerance: float = 0.1
@@ -251,12 +269,21 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
         # Tone coherence |S(f)|^2 / n^2 of the LED's frequency in its blobs, event-weighted (snr = |S|^2 / n).
         coherence = np.bincount(cell, np.asarray(blobs["snr"], np.float64)[keep], size).reshape(n, n_led) \
             / np.where(mask, wsum, 1.0)
-        s_all, sd_all = np.zeros((n, n_led)), np.zeros((n, n_led))
-        for col in range(n_led):
-            seen = np.flatnonzero(mask[:, col])
-            s_all[seen, col], sd_all[seen, col] = _merged_share(coherence[seen, col], settings.coherence_median_windows)
-        # Only a share beyond twice its standard deviation is taken as a merge (a 95 % test).
-        merged = _merged_neighbours(uv, area, mask, predicted_uv, s_all, mask & (s_all > 2.0 * sd_all))
+        s_all, sd_all, sd_noise = np.zeros((n, n_led)), np.zeros((n, n_led)), np.zeros((n, n_led))
+        paired = np.zeros((n, n_led), bool)
+        # With ``merged_refined`` two rounds: the LED's own merged blobs, all lower, pull its reference
+        # median down, so the second round's leaves out the blobs the first explains as merged.
+        for _ in range(2 if settings.merged_refined else 1):
+            for col in range(n_led):
+                seen = np.flatnonzero(mask[:, col])
+                s_all[seen, col], sd_all[seen, col], sd_noise[seen, col] = _merged_share(
+                    coherence[seen, col], settings.coherence_median_windows, exclude=paired[seen, col])
+            # Only a share beyond twice its standard deviation is taken as a merge (a 95 % test).
+            merged = _merged_neighbours(uv, area, mask, predicted_uv, s_all, mask & (s_all > 2.0 * sd_all),
+                                        off_image_free=settings.merged_refined)
+            if not np.any(merged[0] != np.arange(n_led)):
+                break
+            paired = merged[0] != np.arange(n_led)
     partner = np.broadcast_to(np.arange(n_led), (n, n_led)).copy()
     share, merge = np.zeros((n, n_led)), np.zeros((n, n_led, 2))
     for col in range(n_led):
@@ -296,7 +323,7 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
             # median mixes merged and own counts (dropped there, the held-out fisheye flight's
             # 1-sigma share fell from 57.6 to 54.5 %, bench/RESULTS.md, issue 17).
             gated = merged[0][seen, col] != col
-            s_hat, s_sd = s_all[seen, col], sd_all[seen, col]
+            s_hat, s_sd = s_all[seen, col], sd_noise[seen, col]
             partner[seen, col] = merged[0][seen, col]
             share[seen, col] = np.where(gated, s_hat, 0.0)
             merge[seen, col] = np.where(gated, s_sd, 0.0)[:, None] * merged[1][seen, col]
@@ -310,16 +337,24 @@ def measurements(t_us: np.ndarray, window_us: np.ndarray, blobs: dict[str, np.nd
 
 
 def _merged_neighbours(uv: np.ndarray, area: np.ndarray, mask: np.ndarray, predicted_uv: np.ndarray,
-                       share: np.ndarray, foreign: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                       share: np.ndarray, foreign: np.ndarray, *, off_image_free: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """(partner (N, L) int, separation (N, L, 2) px) of each identified blob: among the LEDs without
     a blob of their own whose predicted image lies within 2 sqrt(A / pi) of the blob's LED's, the
     one whose share-weighted mean with it, (1 - s) u_j + s u_i, lies nearest the centroid (partner
-    j itself and separation 0 where there is none)."""
+    j itself and separation 0 where there is none). ``off_image_free``: a neighbour whose blob lies
+    farther than that extent from its predicted image counts as without one."""
     n_led = mask.shape[1]
     gap_vec = predicted_uv[:, None, :, :] - predicted_uv[:, :, None, :]  # [k, j, i]: u_i - u_j
     gap = np.linalg.norm(gap_vec, axis=-1)
-    free = ~mask[:, None, :] & ~np.eye(n_led, dtype=bool)[None] & np.isfinite(gap)
-    near = free & foreign[:, :, None] & (gap < 2.0 * np.sqrt(area / np.pi)[:, :, None])
+    extent = 2.0 * np.sqrt(area / np.pi)
+    # A neighbour is free when it has no blob of its own at its image: its identity may sit on a
+    # blob far from it (its ground reflection, ~105 px below on the held-out fisheye flight: 26 of
+    # 121 merged blobs; bench/RESULTS.md, issue 17), which is not its light.
+    off = np.linalg.norm(uv - predicted_uv, axis=-1)  # (N, L): LED i's blob from its image
+    own = mask[:, None, :] & ((off[:, None, :] <= extent[:, :, None]) | (not off_image_free))  # [k, j, i]
+    free = ~own & ~np.eye(n_led, dtype=bool)[None] & np.isfinite(gap)
+    near = free & foreign[:, :, None] & (gap < extent[:, :, None])
     miss = predicted_uv[:, :, None, :] + share[:, :, None, None] * gap_vec - uv[:, :, None, :]
     miss = np.where(near, np.linalg.norm(miss, axis=-1), np.inf)
     best = np.argmin(miss, axis=-1)
@@ -329,88 +364,90 @@ def _merged_neighbours(uv: np.ndarray, area: np.ndarray, mask: np.ndarray, predi
     return partner, sep
 
 
-def _merged_share(coherence: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
-    """(share, its standard deviation) of a neighbour's events in an LED's blobs of tone coherence
-    ``coherence`` (M,): the LED's tone power counts only its own events, |S(f)|^2 ~ (c n_own)^2, so
-    the coherence |S(f)|^2 / n^2 falls to rho = (1 - s)^2 of the LED's own (its running median
-    over ``half`` detections each side), s = 1 - sqrt(rho); its standard deviation r / (2 sqrt(rho)),
-    r the relative spread of the coherences about that median (1.4826 MAD)."""
+def _merged_share(coherence: np.ndarray, half: int, exclude: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(share, its standard deviation, the standard deviation the solve takes) of a neighbour's
+    events in an LED's blobs of tone coherence ``coherence`` (M,): the LED's tone power counts only
+    its own events, |S(f)|^2 ~ (c n_own)^2, so the coherence |S(f)|^2 / n^2 falls to rho = (1 - s)^2
+    of the LED's own, s = 1 - sqrt(rho); its standard deviation r / (2 sqrt(rho)), r the relative
+    standard deviation of the LED's own coherence (1.4826 MAD of the deviations d = c / c_med - 1
+    above its running median c_med over ``half`` detections each side).
+
+    ``exclude`` (M,) bool: blobs a first round found merged. They are left out of the median (an
+    LED's own merges, all lower, pull it down: 27 % of LED 1's reference on the held-out fisheye
+    flight, its share 0.038 low; bench/RESULTS.md, issue 17). And the share's error is correlated
+    from detection to detection: d, whose departure from the LED's own c_med it is, has a lag-1
+    autocorrelation of 0.2-0.97 on the simulated flights (the same bench/RESULTS.md section). With
+    d modelled as AR(1) of coefficient phi (the lag-1 autocorrelation of the unmerged d), the
+    mean of m consecutive shares has f / m times their variance, f = 1 + 2 sum_(k<m) (1 - k/m)
+    phi^k (m the run of merged detections a share lies in), not 1 / m: the solve, which takes the
+    shares as independent, gets each one's variance times f (the third value), so it weighs the
+    run right. The test of a single share against 0 takes the second value, without f.
+    """
+    c = np.asarray(coherence, np.float64)
+    ex = np.zeros(c.size, bool) if exclude is None else np.asarray(exclude, bool)
     with np.errstate(all="ignore"):  # cells without a coherence: NaN, left out of the medians
-        ref = _running_median(coherence, half)
-    ratio = coherence / ref
-    dev = ratio[np.isfinite(ratio)] - 1.0
+        ref = _running_median(np.where(ex, np.nan, c), half)
+        ratio = c / ref
+    d = ratio - 1.0
+    good = np.isfinite(d) & ~ex
     # Foreign light only lowers the coherence: the spread from the deviations above the median
     # (the merged blobs below it would widen a two-sided MAD).
-    dev = dev[dev > 0]
-    spread = 1.4826 * np.median(dev) if dev.size else 0.0
+    up = d[good & (d > 0)]
+    spread = 1.4826 * np.median(up) if up.size else 0.0
     rho = np.clip(np.where(np.isfinite(ratio), ratio, 1.0), 1e-6, 1.0)
-    return 1.0 - np.sqrt(rho), spread / (2.0 * np.sqrt(rho))
+    sd = spread / (2.0 * np.sqrt(rho))
+    factor = _ar1_run_factor(ex, _lag1(d, np.flatnonzero(good), spread)) if ex.any() else np.ones(c.size)
+    return 1.0 - np.sqrt(rho), sd, sd * np.sqrt(factor)
 
 
-_CHAIN_LOOKBACK = 64  # earlier valid poses a pose may follow in the consistent chain
+_MAX_PHI = 0.98  # the AR(1) coefficient at most: its effective-sample factor (1 + phi) / (1 - phi) stays under 100
 
 
-def _consistent(ts: np.ndarray, xyz: np.ndarray, valid: np.ndarray, settings: "BatchEstimatorSettings") -> np.ndarray:
-    """The longest chain of valid poses in which each follows its predecessor (one of the
-    ``_CHAIN_LOOKBACK`` valid poses before it) within ``init_max_speed_mps`` times the time between
-    them plus ``init_tolerance`` of its distance (at least ``init_min_jump_m``).
-
-    P3P's roots fit three LEDs exactly, so a wrong root (a mirror pose, often a tenth of the true
-    distance) is told apart only by continuity. A running median fails where wrong roots come in
-    runs interleaved with right ones (it lands between the two); the chain, found by dynamic
-    programming, keeps the majority branch and drops every pose that would need an implausible jump.
-    """
-    idx = np.flatnonzero(valid)
-    ok = np.zeros_like(valid)
-    if idx.size == 0:
-        return ok
-    t, p = ts[idx], xyz[idx]
-    dist = np.linalg.norm(p, axis=1)
-    best = np.ones(idx.size, np.int64)
-    prev = np.full(idx.size, -1)
-    for i in range(1, idx.size):
-        j = np.arange(max(0, i - _CHAIN_LOOKBACK), i)
-        tol = np.maximum(settings.init_min_jump_m, settings.init_tolerance * dist[i])
-        reach = settings.init_max_speed_mps * (t[i] - t[j]) + tol
-        fits = np.linalg.norm(p[j] - p[i], axis=1) <= reach
-        if fits.any():
-            k = j[fits][np.argmax(best[j[fits]])]
-            best[i], prev[i] = best[k] + 1, k
-    i = int(np.argmax(best))
-    while i >= 0:
-        ok[idx[i]] = True
-        i = int(prev[i])
-    return ok
+def _lag1(d: np.ndarray, good: np.ndarray, spread: float) -> float:
+    """Lag-1 autocorrelation of d (M,) over consecutive detections both in ``good`` (indices),
+    clipped to [0, _MAX_PHI]; d winsorised at 3 ``spread`` (an unflagged merge is an outlier)."""
+    both = good[:-1][np.diff(good) == 1]
+    if both.size < 5 or not spread > 0:
+        return 0.0
+    x = np.clip(d, -3 * spread, 3 * spread)
+    a, b = x[both], x[both + 1]
+    den = np.sqrt(np.sum((a - a.mean()) ** 2) * np.sum((b - b.mean()) ** 2))
+    return float(np.clip(np.sum((a - a.mean()) * (b - b.mean())) / den, 0.0, _MAX_PHI)) if den > 0 else 0.0
 
 
-def initial_states(t_us: np.ndarray, poses: dict[str, np.ndarray], settings: "BatchEstimatorSettings") -> State | None:
-    """Per-window initial states from the consistent per-window poses (None when there is none)."""
-    xyz = np.stack([poses["x_m"], poses["y_m"], poses["z_m"]], axis=1)
-    valid = np.asarray(poses["valid"], bool) & np.all(np.isfinite(xyz), axis=1)
-    ts = t_us.astype(np.float64) * 1e-6
-    idx = np.flatnonzero(_consistent(ts, xyz, valid, settings)) if valid.any() else np.zeros(0, int)
-    if idx.size == 0:
-        return None
-    t = np.stack([np.interp(ts, ts[idx], xyz[idx, a]) for a in range(3)], axis=1)
-    q = np.stack([poses[c][idx] for c in ("qx", "qy", "qz", "qw")], axis=1)
-    if idx.size == 1:
-        R = np.repeat(Rotation.from_quat(q).as_matrix(), len(ts), axis=0)
-    else:
-        R = Slerp(ts[idx], Rotation.from_quat(q))(np.clip(ts, ts[idx[0]], ts[idx[-1]])).as_matrix()
-    v = np.gradient(t, ts, axis=0) if len(ts) > 1 else np.zeros_like(t)
-    zero = np.zeros_like(t)
-    return State(t, R, v, zero, zero, zero)
+def _ar1_run_factor(run: np.ndarray, phi: float) -> np.ndarray:
+    """(M,) f = 1 + 2 sum_(k<m) (1 - k/m) phi^k of the run of consecutive True ``run`` (M,) bool each
+    detection lies in (m its length; 1 outside runs): the variance of the mean of m AR(1) samples
+    of coefficient phi, relative to m independent ones."""
+    f = np.ones(run.size)
+    if phi <= 0:
+        return f
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], run.astype(np.int8), [0]])))
+    for lo, hi in zip(edges[::2], edges[1::2]):
+        m = hi - lo
+        k = np.arange(1, m)
+        f[lo:hi] = 1.0 + 2.0 * np.sum((1.0 - k / m) * phi**k)
+    return f
 
 
 def build_problem(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], led_ids: np.ndarray,
-                  led_freqs_hz: np.ndarray, settings: BatchEstimatorSettings) -> FlightProblem | None:
-    """The flight's problem from merged per-window pose rows and detections (None: nothing to solve)."""
+                  led_freqs_hz: np.ndarray, settings: BatchEstimatorSettings, *, model=None,
+                  pose: PoseSettings | None = None) -> FlightProblem | None:
+    """The flight's problem from merged per-window pose rows and detections (None: nothing to solve).
+    With ``model`` (a ConstellationModel: camera, LED positions and normals) and ``settings.init_roots``
+    the initial states follow every P3P root of the 3-LED windows (:mod:`evproc.pipelines.batch_init`;
+    ``pose``: the per-window solver's settings, its visibility test), else the per-window poses."""
     t_us = np.asarray(poses["t_us"], np.int64)
     if t_us.size > 1 and np.any(np.diff(t_us) <= 0):
         raise PipelineError("batch: pose rows must be in strictly increasing time order")
     window_us = np.asarray(poses["window_t1_us"], np.int64) - np.asarray(poses["window_t0_us"], np.int64)
     meas = measurements(t_us, window_us, blobs, np.asarray(led_ids), np.asarray(led_freqs_hz, np.float64), settings)
-    init = initial_states(t_us, poses, settings)
+    roots = None
+    if model is not None and settings.init_roots:
+        roots = hypotheses(poses, meas.uv, meas.mask, model.camera, np.asarray(model.led_positions_m, np.float64),
+                           np.asarray(model.led_normals, np.float64), pose or PoseSettings())
+    init = initial_states(t_us, poses, settings, roots)
     if init is None or not meas.mask.any():
         return None
     return FlightProblem(t_us=t_us, uv=meas.uv, sigma_px=meas.sigma_px, along_px=meas.along_px, mask=meas.mask,
