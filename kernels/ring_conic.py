@@ -113,7 +113,11 @@ def ellipse_parameters(conic: Array) -> tuple[Array, Array, Array]:
     swap = jnp.abs(l_small) > jnp.abs(l_big)
     major, minor = jnp.where(swap, minor, major), jnp.where(swap, major, minor)
     lam = jnp.where(swap, l_big, l_small)
-    angle = jnp.arctan2(lam - A, B / 2)
+    # The eigenvector of [[A, B/2], [B/2, C]] for lam is (B/2, lam - A) or, equally, (lam - C, B/2);
+    # take the longer: with B = 0 and lam = A (an axis-aligned ellipse, major along x) the first is
+    # (0, rounding error), whose angle came out as +-pi/2, the minor axis.
+    first = jnp.abs(lam - A) + jnp.abs(B / 2) >= jnp.abs(lam - C) + jnp.abs(B / 2)
+    angle = jnp.where(first, jnp.arctan2(lam - A, B / 2), jnp.arctan2(B / 2, lam - C))
     return jnp.stack([cx, cy], -1), jnp.stack([major, minor], -1), angle
 
 

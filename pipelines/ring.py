@@ -102,6 +102,10 @@ def validate(settings: RingSettings, model: RingModel) -> None:
     if not 0 < s.freq_tolerance < 0.5 or s.min_periods < 1 or s.min_burst_events < 1 or s.burst_us <= 0:
         raise PipelineError(f"ring: freq_tolerance must be in (0, 0.5) and min_periods, min_burst_events, burst_us "
                             f"> 0; got {s.freq_tolerance}, {s.min_periods}, {s.min_burst_events}, {s.burst_us}")
+    if not isinstance(s.min_centre_veto_px, int) or s.min_centre_veto_px < 1:
+        raise PipelineError(f"ring.min_centre_veto_px must be an integer >= 1, got {s.min_centre_veto_px!r}")
+    if not 0 < s.burst_false_alarm < 1:
+        raise PipelineError(f"ring.burst_false_alarm must be in (0, 1), got {s.burst_false_alarm}")
     if not 0 < s.min_range_m < s.max_range_m or not 0 < s.hollow_radius < 1 or s.shape_sectors < 4:
         raise PipelineError(f"ring: need 0 < min_range_m < max_range_m, 0 < hollow_radius < 1, shape_sectors >= 4; "
                             f"got {s.min_range_m}, {s.max_range_m}, {s.hollow_radius}, {s.shape_sectors}")
@@ -280,10 +284,12 @@ def find_ring(ev: Events, t0_us: int, settings: RingSettings, model: RingModel,
         return WindowRing(None, cands)
     ring = cands[best]
     # A ring centred on vetoed pixels (a beacon behind the ring) gives no ring, as on a rejected candidate.
+    # One vetoed pixel there is not a source: a pixel at a moving band's inner edge sees only some of
+    # its edges, and their intervals can measure a steady rate just off the ring's (41.8 Hz at 10 m).
     q = ellipse_conic(xy_all[np.isin(pix_comp, ring.members)])
     if q is not None:
         cx, cy = np.round(np.linalg.solve(q[:2, :2], -q[:2, 2])).astype(int)
-        if vetoed[max(cy - 1, 0):cy + 2, max(cx - 1, 0):cx + 2].any():
+        if vetoed[max(cy - 1, 0):cy + 2, max(cx - 1, 0):cx + 2].sum() >= s.min_centre_veto_px:
             return WindowRing(None, cands)
     mine = np.isin(pix_comp, ring.members)
     xy, weights = xy_all[mine], pix_w[mine]

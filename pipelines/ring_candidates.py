@@ -15,7 +15,9 @@ measured again at event resolution, and the survivors are scored as rings:
    frequency is undetermined; every other one is rejected;
 2. grouping: components at the ring frequency and undetermined ones whose boxes lie within
    ``group_gap_px`` form one candidate (far away the ring is separate dots); a group needs most of
-   its events in ring-frequency components;
+   its events in ring-frequency components; where those outline a ring by themselves, an
+   undetermined one joins only if it lies on their ellipse (``on_ellipse``: a hot pixel beside the
+   ring does not);
 3. shape (``kernels.ring_score``): an ellipse fitted to the group's pixels must fit them (RMS
    Sampson distance over the major semi-axis), be hollow (few band-passed pixels inside the
    ellipse shrunk to ``hollow_radius``, or to half the hole the band's own thickness leaves
@@ -39,7 +41,7 @@ from evproc.events import Events
 from evproc.kernels._static import bucket_size, pad_events
 from evproc.kernels.frequency import IntervalSettings, pixel_frequency, tone_bank
 from evproc.kernels.ring_score import inner_coverage, ring_shape
-from evproc.pipelines.ring_pose import ellipse_conic
+from evproc.pipelines.ring_pose import ellipse_conic, unit_frame
 from evproc.pipelines.settings import RingSettings
 
 RING, REJECTED_FREQUENCY, REJECTED_SHAPE, UNDETERMINED = 0, 1, 2, 3
@@ -76,18 +78,48 @@ def interval_settings(settings: RingSettings, freq_hz: float, span: float) -> In
                             min_periods=settings.min_periods)
 
 
+def poisson_upper(mean: np.ndarray, false_alarm: float) -> np.ndarray:
+    """Least k (int) with P(X >= k) <= false_alarm for X ~ Poisson(mean), per entry of mean (M,)."""
+    mean = np.asarray(mean, np.float64)
+    k = np.arange(int(np.max(mean, initial=0.0) + 10 * np.sqrt(np.max(mean, initial=0.0)) + 20))
+    log_pmf = k[None] * np.log(np.maximum(mean[:, None], 1e-300)) - mean[:, None] - np.cumsum(
+        np.log(np.maximum(k, 1)))[None]
+    cdf_below = np.cumsum(np.exp(log_pmf), axis=1) - np.exp(log_pmf)  # P(X < k)
+    return np.argmax(1.0 - cdf_below <= false_alarm, axis=1)
+
+
+def burst_floor(series: np.ndarray, t_rel_us: np.ndarray, n_series: int, settings: RingSettings) -> np.ndarray:
+    """Events an event's +-burst_us must hold (of its component and polarity, ``series`` (N,) in
+    [0, n_series)) for it to be an edge's, per series (n_series,) int.
+
+    At least ``min_burst_events``; above that, the count a series' background reaches with chance
+    ``burst_false_alarm``: Poisson with the series' median events per 2 burst_us over the window (a
+    50 % square wave's edges and their tails fill less than half of each period, so the median is
+    a quiet stretch's rate). A near ring's component of 2000 pixels holds 1-4 stray events per ms
+    between its edges, which chain one edge's burst to the next at a fixed floor of 3.
+    """
+    s = settings
+    span = 2 * s.burst_us
+    n_bins = int(np.max(t_rel_us, initial=0) // span) + 1
+    per_bin = np.bincount(series * n_bins + t_rel_us // span, minlength=n_series * n_bins).reshape(n_series, n_bins)
+    return np.maximum(poisson_upper(np.median(per_bin, axis=1), s.burst_false_alarm), s.min_burst_events)
+
+
 def component_frequency(ev: Events, t0_us: int, comp: np.ndarray, n_comp: int, settings: RingSettings,
                         freq_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """(freq_hz (K,), coherence (K,)) of components 1..K from the events ``comp`` (N,) assigns them."""
     keep = np.flatnonzero(comp > 0)
     # A component's background-activity events fall between its bursts and would start bursts of
-    # their own; keep the events with >= min_burst_events of the same component and polarity within
+    # their own (a chain of them closer than half a period joins one edge's burst to the next);
+    # keep the events with at least the burst floor of the same component and polarity within
     # +-burst_us (an edge's events gather there, isolated noise does not).
-    key = (comp[keep].astype(np.int64) * 2 + ev.p[keep]) << 32 | (ev.t[keep] - t0_us)
+    series = comp[keep].astype(np.int64) * 2 + ev.p[keep]
+    key = series << 32 | (ev.t[keep] - t0_us)
     order = np.argsort(key, kind="stable")
     ks = key[order]
     near = np.searchsorted(ks, ks + settings.burst_us, side="right") - np.searchsorted(ks, ks - settings.burst_us)
-    keep = np.sort(keep[order[near >= settings.min_burst_events]])
+    floor = burst_floor(series, ev.t[keep] - t0_us, 2 * (n_comp + 1), settings)
+    keep = np.sort(keep[order[near >= floor[series[order]]]])
     size = bucket_size(keep.size, min_size=settings.min_freq_events)
     chunk = pad_events(ev.t[keep] - t0_us, ev.x[keep], ev.y[keep], ev.p[keep], size=size)
     seg = np.zeros(size, np.int32)
@@ -176,6 +208,38 @@ def shape_ok(xy: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: f
     return np.isfinite(cover) and cover <= s.max_hollow_fill
 
 
+def on_ellipse(members: np.ndarray, on_freq: np.ndarray, pix_xy: np.ndarray, pix_comp: np.ndarray,
+               settings: RingSettings) -> np.ndarray:
+    """The group's members (0-based labels) less its undetermined ones that lie off the band of its
+    ring-frequency members, where those outline a ring by themselves (fill ``min_sector_fill`` of the
+    sectors about their ellipse): a far ring's dots lie on its LED circle, a hot pixel or a passing
+    sparse source beside the ring does not.
+
+    With the ring-frequency pixels mapped by their ellipse to the unit circle (the band then spans
+    radii [lo, hi] about 1), a member is on the band when its pixels' median radius lies within
+    [lo, hi] widened by ``fit_blur_px`` over the minor semi-axis (the widest a pixel of blur can be
+    in that frame)."""
+    s = settings
+    und = members[~on_freq[members]]
+    if und.size == 0:
+        return members
+    ring_xy = pix_xy[np.isin(pix_comp, members[on_freq[members]] + 1)]
+    frame = unit_frame(ring_xy) if len(ring_xy) >= 6 else None
+    if frame is None:
+        return members
+    centre, to_unit = frame
+    u = (ring_xy - centre) @ to_unit
+    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + np.pi) / (2 * np.pi) * s.shape_sectors).astype(np.int64)
+    if not np.unique(sector % s.shape_sectors).size >= s.min_sector_fill * s.shape_sectors:
+        return members
+    r_ring = np.hypot(u[:, 0], u[:, 1])
+    margin = s.fit_blur_px * float(np.max(np.linalg.norm(to_unit, axis=0)))  # px over the minor semi-axis
+    lo, hi = float(r_ring.min()) - margin, float(r_ring.max()) + margin
+    keep = [i for i in und if lo <= float(np.median(np.hypot(*((pix_xy[pix_comp == i + 1] - centre) @ to_unit).T)))
+            <= hi]
+    return np.concatenate([members[on_freq[members]], np.asarray(keep, members.dtype)])
+
+
 def classify(pix_xy: np.ndarray, pix_comp: np.ndarray, pix_w: np.ndarray, stats: dict, freq: np.ndarray,
              coherence: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: float,
              model, previous_xy: np.ndarray | None = None) -> tuple[list[Candidate], int | None]:
@@ -217,6 +281,10 @@ def classify(pix_xy: np.ndarray, pix_comp: np.ndarray, pix_w: np.ndarray, stats:
             for i in members:
                 add(np.array([i]), freq[i], UNDETERMINED)
             continue
+        kept = on_ellipse(members, on_freq, pix_xy, pix_comp, s)
+        for i in np.setdiff1d(members, kept):
+            add(np.array([i]), freq[i], UNDETERMINED)
+        members = kept
         f_group = float(np.average(freq[members][on_freq[members]], weights=n_ev[members][on_freq[members]]))
         ok = shape_ok(pix_xy[np.isin(pix_comp, members + 1)], passed, s, f_px, model.diameter_m)
         add(members, f_group, RING if ok else REJECTED_SHAPE)

@@ -59,7 +59,7 @@ def _ellipse_axes(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | 
     return centre, w, v
 
 
-def _unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Centre and (2, 2) map of a first ellipse fit to (n, 2) points: ``(d - centre) @ to_unit``
     lies on the unit circle for d on the fitted ellipse; None without a fit (or not an ellipse)."""
     q = ellipse_conic(points)
@@ -92,7 +92,7 @@ def band_midline(points: np.ndarray, n_angles: int) -> np.ndarray:
     map the sectors' mid radii back: the points of the band's centre line. Empty sectors are
     skipped; without a first fit the points are returned unchanged.
     """
-    frame = _unit_frame(points)
+    frame = unit_frame(points)
     if frame is None:
         return points
     centre, to_unit = frame
@@ -114,7 +114,7 @@ def band_ridge(points: np.ndarray, weights: np.ndarray, n_angles: int) -> np.nda
     unit circle; in each of ``n_angles`` sectors the radius is the mean weighted by the squared
     counts (the bright core dominates the faint rim of stray events); sectors are mapped back.
     """
-    frame = _unit_frame(points)
+    frame = unit_frame(points)
     if frame is None:
         return points
     centre, to_unit = frame

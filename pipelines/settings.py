@@ -43,12 +43,13 @@ class RingSettings:
     """Lowest blink rate passed, Hz (papers' lower threshold around the 40 Hz ring)."""
     f_hi_hz: float = 55.0
     """Highest blink rate passed, Hz."""
-    frame_runs: bool = False
+    frame_runs: bool = True
     """Band-pass count n: the runs of consecutive binary frames with events (the times the pixel
-    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames. A bright ring's edge
-    lasts 2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted twice, a far
-    ring's pixels measure 60-90 Hz, out of the band. Off by default: with it a near ring's band takes
-    in pixels whose stray events split its component's bursts (bench/RESULTS.md, 2026-12-18)."""
+    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames (false: the frames). A bright
+    ring's edge lasts 2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted
+    twice, a far ring's pixels measure 60-90 Hz, out of the band (the steep view at 20-23 m: 43-47 % of
+    windows with a pose by frames). Hot pixels then pass too; ``ring_candidates.on_ellipse`` keeps them
+    out of the ring's group (bench/RESULTS.md, 2026-12-18)."""
     median_px: int = 0
     """Median filter side, px (0 skips; papers: median then dilation, 3). Off by default: it erases the
     1-2 px wide image of a far ring, and the candidates' event-time frequency rejects what it removed."""
@@ -120,11 +121,17 @@ class RingSettings:
     """Half-width of the time window that gathers one edge's events of a candidate, us."""
     min_burst_events: int = 3
     """Events of one candidate and polarity within +-burst_us for an event to count (not noise), events."""
+    burst_false_alarm: float = 1e-3
+    """Chance that a candidate's background events (its median events per 2 burst_us, Poisson) reach the
+    burst floor, which is at least ``min_burst_events`` (``ring_candidates.burst_floor``), 1."""
     min_freq_events: int = 4_096
     """Smallest padded length of the candidates' events in the frequency stage, events."""
     max_dot_events: int = 64
     """A component too sparse for a frequency joins a ring candidate (a dot of a far ring) only with at
     most this many events; a larger one that blinks at no steady rate is rejected, events."""
+    min_centre_veto_px: int = 2
+    """A ring whose ellipse centre has at least this many vetoed pixels in its 3 x 3 neighbourhood (a
+    beacon behind the ring) gives no ring, px."""
     group_gap_px: float = 16.0
     """Components at the ring frequency whose boxes are this close form one candidate (dots of a far ring), px."""
     max_fit_residual: float = 0.3

@@ -1,5 +1,6 @@
 """Ring shape measures against a numpy brute force (dense perimeter sampling, explicit sectors)."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -82,3 +83,23 @@ def test_inner_coverage_of_disc_and_annulus(rng):
     inside = r < 0.4
     assert float(inner_coverage(grid, noisy, valid, conic, 0.4)) == pytest.approx(noisy[inside].mean())
     assert np.isnan(float(inner_coverage(grid, disc, np.zeros(len(grid), bool), conic, 0.4)))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize("angle", [0.0, 0.3, -1.2, np.pi / 2])
+def test_ellipse_parameters_axis_angle_also_axis_aligned(sign, angle):
+    """The major axis's angle (mod pi) of conics of either overall sign; an exactly axis-aligned
+    ellipse (B = 0, major along x: the fit to a symmetric pixel set) gave +-pi/2, the minor axis, and
+    the hollow test then looked along the band instead of across the hole."""
+    from evproc.kernels.ring_conic import ellipse_parameters
+
+    a, b, centre = 36.0, 8.0, np.array([160.0, 120.0])
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    m = rot @ np.diag([1 / a**2, 1 / b**2]) @ rot.T
+    lin = -2 * m @ centre
+    conic = sign * np.array([m[0, 0], 2 * m[0, 1], m[1, 1], lin[0], lin[1], centre @ m @ centre - 1])
+    got_centre, axes, got = (np.asarray(v) for v in ellipse_parameters(jnp.asarray(conic / np.linalg.norm(conic))))
+    np.testing.assert_allclose(got_centre, centre, atol=1e-6)
+    np.testing.assert_allclose(axes, [a, b], rtol=1e-6)
+    assert abs(np.sin(got - angle)) < 1e-6

@@ -13,7 +13,8 @@ import pytest
 from evproc.events import Events
 from evproc.kernels.camera import Camera
 from evproc.pipelines.ring import RingModel, find_ring
-from evproc.pipelines.ring_candidates import REJECTED_FREQUENCY, REJECTED_SHAPE, RING, component_frequency
+from evproc.pipelines.ring_candidates import (REJECTED_FREQUENCY, REJECTED_SHAPE, RING, UNDETERMINED,
+                                              component_frequency)
 from evproc.pipelines.settings import RingSettings
 
 W, H, F_PX = 320, 240, 300.0
@@ -177,3 +178,65 @@ def test_a_ring_whose_edges_straddle_frames_passes_the_band_as_runs_of_frames(rn
     found = find_ring(ev, 0, RingSettings(frame_runs=True), _model())
     assert found.ring is not None and abs(found.candidates[found.ring_index].freq_hz - 40.0) < 0.4
     np.testing.assert_allclose(found.ring.centroid_xy, [160, 120], atol=1.5)
+
+
+def _hot_pixel(rng, x, y, n=6):
+    """A hot pixel: n events at random times over the window, of either polarity."""
+    t = np.sort(rng.choice(np.arange(0, WINDOW_US, 5_000), n, replace=False) + rng.uniform(0, 2_000, n))
+    return [t, np.full(n, x), np.full(n, y), rng.integers(0, 2, n)]
+
+
+def test_a_hot_pixel_beside_the_ring_stays_out_of_its_group(rng):
+    """With ``frame_runs`` a hot pixel's 6 changes in 20 frames (37.5 Hz) pass the band; it measures no
+    frequency (undetermined) and lies within ``group_gap_px`` of the ring's box (the 10 m steep scene's
+    (435, 334) beside the ring, which then failed the shape test or moved its pose). It is off the
+    ring's band, so it is not one of the ring's dots: the ring's candidate is the ring alone."""
+    ring_xy = _ring(160, 120, 20, 7, width=1.5)
+    ev = _events(rng, _square(rng, ring_xy, 40.0), _hot_pixel(rng, 134, 104))
+    found = find_ring(ev, 0, RingSettings(frame_runs=True), _model())
+    assert found.ring is not None
+    ring = found.candidates[found.ring_index]
+    assert len(ring.members) == 1 and ring.bbox[0] > 134 - 1
+    assert any(c.verdict == UNDETERMINED for c in _near(found.candidates, 134, 104))
+
+
+def test_far_ring_dots_on_the_band_still_join_it(rng):
+    """The gate keeps an undetermined component that lies on the ring's band: the ring less its right
+    end, and there a sparse dot with no frequency of its own (a far ring's dot) joins the candidate."""
+    ring_xy = _ring(160, 120, 40, 22, width=1.5)
+    ev = _events(rng, _square(rng, ring_xy[ring_xy[:, 0] < 190], 40.0), _hot_pixel(rng, 200, 120))
+    found = find_ring(ev, 0, RingSettings(frame_runs=True), _model())
+    assert found.ring is not None
+    assert len(found.candidates[found.ring_index].members) == 2
+
+
+def test_stray_events_between_the_edges_do_not_chain_a_near_rings_bursts(rng):
+    """A near ring's component of 2000 pixels holds 1-4 stray events per ms between its edges (the 3 m
+    scene's first window with ``frame_runs``): at a fixed floor of 3 events within +-burst_us they chain
+    one edge's burst to the next and the component measured no frequency. Its quiet-time rate
+    (``burst_floor``) puts the floor above them."""
+    ring_xy = _ring(160, 120, 100, 60, width=3.0)
+    t, x, y, p = _square(rng, ring_xy, 40.0, per_edge=3)
+    n = 2 * 80 * 2  # 2 per ms of each polarity
+    pick = rng.integers(0, len(ring_xy), n)
+    t = np.concatenate([t, rng.uniform(0, WINDOW_US, n)])
+    x, y = np.concatenate([x, ring_xy[pick, 0]]), np.concatenate([y, ring_xy[pick, 1]])
+    p = np.concatenate([p, np.arange(n) % 2])
+    keep = (t >= 0) & (t < WINDOW_US)
+    order = np.argsort(t[keep], kind="stable")
+    ev = Events.from_arrays(np.floor(t[keep][order]).astype(np.int64), x[keep][order], y[keep][order],
+                            p[keep][order])
+    freq, _ = component_frequency(ev, 0, np.ones(len(ev), np.int32), 1, RingSettings(), 40.0)
+    assert abs(freq[0] - 40.0) < 0.4
+
+
+def test_one_vetoed_pixel_at_the_centre_is_not_a_beacon(rng):
+    """A pixel at a moving band's inner edge that sees only some of the ring's edges measures a steady
+    rate just off the ring's (41.8 Hz at 10 m) and is vetoed; at the ring's centre it gave the window no
+    ring (the 10 m steep scene's windows 16, 23). One pixel is not a beacon: the ring is found; a beacon
+    disc there still gives none (test_ring_centred_on_a_rejected_beacon_gives_no_ring)."""
+    ring_xy = _ring(160, 120, 40, 25)
+    ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, np.array([[160, 120]]), 43.0, phase=0.1))
+    found = find_ring(ev, 0, RingSettings(), _model())
+    assert found.ring is not None
+    assert find_ring(ev, 0, RingSettings(min_centre_veto_px=1), _model()).ring is None

@@ -181,12 +181,15 @@ def test_papers_key_points_auto_from_the_band_ellipse_where_the_ring_shows_its_h
 
 def test_motion_compensation_on_a_simulated_near_window(tmp_path):
     """At 3 m the ring's image moves ~15 px in a window (seed 7, window 2): from the moved image both
-    methods' range is within 2.5 % of the truth, from the union of the window's positions 6-10 % short."""
+    methods' range is within 2.5 % of the truth, from the union of the window's positions 6-10 % short
+    with the papers' frame count (``frame_runs: false``; counted as runs of frames, the default, the
+    union's band-passed pixels differ and it is 1.1-3.3 % short, the moved image the same)."""
     r = 3.0
     sim = simulated(tmp_path, "ring", 0.3, range_m=r, altitude_m=0.5 + 0.35 * r, seed=7)
     from test_ring_scene_windows import _setup
 
     settings, model, ev = _setup(sim)
+    settings = replace(settings, frame_runs=False)
     window_us, step_us = ring_pipe.window_us_step(settings)
     t0 = 2 * step_us
     w = ev.slice(int(np.searchsorted(ev.t, t0)), int(np.searchsorted(ev.t, t0 + window_us)))
@@ -201,3 +204,7 @@ def test_motion_compensation_on_a_simulated_near_window(tmp_path):
         s = replace(settings, method=method)
         assert abs(ring_pose(moved, s, model)["distance_m"] / truth - 1.0) < 0.025, method
         assert abs(ring_pose(union, s, model)["distance_m"] / truth - 1.0) > 0.04, method
+    runs = ring_pipe.find_ring(w, t0, replace(settings, frame_runs=True), model).ring
+    for method in ("papers", "conic"):
+        assert abs(ring_pose(runs, replace(settings, frame_runs=True, method=method), model)["distance_m"]
+                   / truth - 1.0) < 0.025, method
