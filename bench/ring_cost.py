@@ -1,8 +1,9 @@
 """Ring pipeline per-window cost: the base commit's detector, today's without the motion compensation
-and pose corrections (bench/ring.py's ``PREVIOUS``) and today's, alternating, in CPU and wall time.
+and pose corrections (bench/ring.py's ``PREVIOUS``), today's, and today's with ``frame_runs: true``
+("runs"), alternating, in CPU and wall time.
 
 On the scenes of bench/ring.py (simulated into ``--data`` if missing), every window's detection and
-conic pose is timed; the three detectors run in turn, ``--rounds`` times (after one untimed pass that
+conic pose is timed; the detectors run in turn, ``--rounds`` times (after one untimed pass that
 compiles each layout), so the machine's load falls on all of them alike. It prints, per round and
 detector, the median CPU ms (``time.process_time``, this process) and wall ms per window, then the
 medians over the rounds and the ratios to the base.
@@ -68,7 +69,7 @@ def main() -> None:
         old = old_ring_module(Path(tmp))
         configs = {"base": (old, {"median_px": 3, "max_size_disagreement": 0.0, "dot_radius": False,
                                   "papers_bearing": False, "conic_scale": "plane"}),
-                   "previous": (new_ring, PREVIOUS), "new": (new_ring, {})}
+                   "previous": (new_ring, PREVIOUS), "new": (new_ring, {}), "runs": (new_ring, {"frame_runs": True})}
         for r in (float(v) for v in args.ranges.split(",")):
             cam, marker, base, wins = windows(scene_dir(data, r, 1.2))
             runs = {name: (mod, replace(base, **kw), mod.model_from_marker(cam, marker))
@@ -85,7 +86,7 @@ def main() -> None:
             print(f"{r:g} m median over {args.rounds} rounds: " + ", ".join(
                 f"{name} {m[0]:.1f} CPU-ms / {m[1]:.1f} ms" for name, m in med.items())
                 + f"; new/base CPU {med['new'][0] / med['base'][0]:.2f}, new/previous CPU "
-                  f"{med['new'][0] / med['previous'][0]:.2f}")
+                  f"{med['new'][0] / med['previous'][0]:.2f}, runs/base CPU {med['runs'][0] / med['base'][0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -211,8 +211,8 @@ def shape_ok(xy: np.ndarray, passed: np.ndarray, settings: RingSettings, f_px: f
 def on_ellipse(members: np.ndarray, on_freq: np.ndarray, pix_xy: np.ndarray, pix_comp: np.ndarray,
                settings: RingSettings) -> np.ndarray:
     """The group's members (0-based labels) less its undetermined ones that lie off the band of its
-    ring-frequency members, where those outline a ring by themselves (fill ``min_sector_fill`` of the
-    sectors about their ellipse): a far ring's dots lie on its LED circle, a hot pixel or a passing
+    ring-frequency members, where those outline a ring by themselves (at least ``min_area_px`` pixels
+    filling ``min_sector_fill`` of the sectors about their ellipse): a far ring's dots lie on its LED circle, a hot pixel or a passing
     sparse source beside the ring does not.
 
     With the ring-frequency pixels mapped by their ellipse to the unit circle (the band then spans
@@ -224,7 +224,9 @@ def on_ellipse(members: np.ndarray, on_freq: np.ndarray, pix_xy: np.ndarray, pix
     if und.size == 0:
         return members
     ring_xy = pix_xy[np.isin(pix_comp, members[on_freq[members]] + 1)]
-    frame = unit_frame(ring_xy) if len(ring_xy) >= 6 else None
+    # An arc of a few dots fits a small ellipse of its own that its other dots lie off: the ring-frequency
+    # pixels must make a ring component by themselves (min_area_px; the 20 m scene's 13-pixel arc by frames).
+    frame = unit_frame(ring_xy) if len(ring_xy) >= max(s.min_area_px, 6) else None
     if frame is None:
         return members
     centre, to_unit = frame

@@ -43,13 +43,15 @@ class RingSettings:
     """Lowest blink rate passed, Hz (papers' lower threshold around the 40 Hz ring)."""
     f_hi_hz: float = 55.0
     """Highest blink rate passed, Hz."""
-    frame_runs: bool = True
+    frame_runs: bool = False
     """Band-pass count n: the runs of consecutive binary frames with events (the times the pixel
-    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames (false: the frames). A bright
-    ring's edge lasts 2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted
-    twice, a far ring's pixels measure 60-90 Hz, out of the band (the steep view at 20-23 m: 43-47 % of
-    windows with a pose by frames). Hot pixels then pass too; ``ring_candidates.on_ellipse`` keeps them
-    out of the ring's group (bench/RESULTS.md, 2026-12-18)."""
+    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames. A bright ring's edge lasts
+    2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted twice, a far ring's
+    pixels measure 60-90 Hz, out of the band (the steep view at 20-23 m: 43-47 % of windows with a pose
+    by frames, 80-100 % by runs). Hot pixels then pass too; ``ring_candidates.on_ellipse`` keeps them out
+    of the ring's group. Off by default: the fuller band moves the shallow view's 24 m windows that take
+    the band's ellipse (``papers_key_points``/``conic_scale: auto``), median 3.8 -> 5.0 % (bench/RESULTS.md,
+    2026-12-18)."""
     median_px: int = 0
     """Median filter side, px (0 skips; papers: median then dilation, 3). Off by default: it erases the
     1-2 px wide image of a far ring, and the candidates' event-time frequency rejects what it removed."""
@@ -129,9 +131,11 @@ class RingSettings:
     max_dot_events: int = 64
     """A component too sparse for a frequency joins a ring candidate (a dot of a far ring) only with at
     most this many events; a larger one that blinks at no steady rate is rejected, events."""
-    min_centre_veto_px: int = 2
+    min_centre_veto_px: int = 1
     """A ring whose ellipse centre has at least this many vetoed pixels in its 3 x 3 neighbourhood (a
-    beacon behind the ring) gives no ring, px."""
+    beacon behind the ring) gives no ring, px. 2 lets a ring whose centre pixel alone measures a rate
+    just off its own (41.8 Hz, the steep 10 m scene with ``frame_runs``) give its pose, but by frames a
+    sparse far ring over the beacon (20 m) then gave a wrong one."""
     group_gap_px: float = 16.0
     """Components at the ring frequency whose boxes are this close form one candidate (dots of a far ring), px."""
     max_fit_residual: float = 0.3

@@ -233,10 +233,11 @@ def test_stray_events_between_the_edges_do_not_chain_a_near_rings_bursts(rng):
 def test_one_vetoed_pixel_at_the_centre_is_not_a_beacon(rng):
     """A pixel at a moving band's inner edge that sees only some of the ring's edges measures a steady
     rate just off the ring's (41.8 Hz at 10 m) and is vetoed; at the ring's centre it gave the window no
-    ring (the 10 m steep scene's windows 16, 23). One pixel is not a beacon: the ring is found; a beacon
-    disc there still gives none (test_ring_centred_on_a_rejected_beacon_gives_no_ring)."""
+    ring (the 10 m steep scene's windows 16, 23, ``frame_runs``). With ``min_centre_veto_px: 2`` one pixel
+    is not a beacon and the ring is found; a beacon disc there still gives none
+    (test_ring_centred_on_a_rejected_beacon_gives_no_ring)."""
     ring_xy = _ring(160, 120, 40, 25)
     ev = _events(rng, _square(rng, ring_xy, 40.0), _square(rng, np.array([[160, 120]]), 43.0, phase=0.1))
-    found = find_ring(ev, 0, RingSettings(), _model())
+    found = find_ring(ev, 0, RingSettings(min_centre_veto_px=2), _model())
     assert found.ring is not None
     assert find_ring(ev, 0, RingSettings(min_centre_veto_px=1), _model()).ring is None
