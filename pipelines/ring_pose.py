@@ -173,12 +173,21 @@ def roll_pitch(normal_cam: np.ndarray) -> tuple[float, float]:
     return float(np.arctan2(up[0], -up[1])), float(np.arctan2(-up[2], -up[1]))
 
 
-def tip_walk(det) -> tuple[float, float, float]:
+def tip_walk(det, band: bool = False) -> tuple[float, float, float]:
     """(rho, r_left, r_right): the ring's tip radius of curvature (``tip_radius``) and the dot radius
-    the tip walk leaves at each end (``tip_dot_radius``). A window's steps that need them (the
-    conic's scale, the corrected tips of either method) take them from one call."""
+    at each end: the one the tip walk leaves (``tip_dot_radius``), with ``band`` at least the band's
+    (``band_dot_radius``). A window's steps that need them (the conic's scale, the corrected tips of
+    either method, the ``auto`` switches by ``walk_supported``) take them from one call."""
     rho = tip_radius(det)
-    return rho, tip_dot_radius(det.pixels_xy, "left", rho), tip_dot_radius(det.pixels_xy, "right", rho)
+    r_left, r_right = tip_dot_radius(det.pixels_xy, "left", rho), tip_dot_radius(det.pixels_xy, "right", rho)
+    if band:
+        # The walk's crossing falls short of the dot at a far ring's sparse tips (20 m: 0-1.9 px of
+        # ~2.2); the band's runs are never shorter than 2 r where a branch crosses a column whole, and
+        # a run broken by a gap between dots is shorter, so the band's radius only errs low, which the
+        # larger of the two leaves to the walk.
+        r_band = band_dot_radius(det.pixels_xy)
+        r_left, r_right = max(r_left, r_band), max(r_right, r_band)
+    return rho, r_left, r_right
 
 
 def walk_supported(det, walk: tuple[float, float, float] | None = None) -> bool:
@@ -221,7 +230,7 @@ def conic_scale_for(det, settings: RingSettings, walk: tuple[float, float, float
 
 def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     """Ring centre (camera frame), distance, roll/pitch and residual by the exact conic method."""
-    walk = tip_walk(det) if settings.dot_radius else None  # once for the scale and the tips
+    walk = tip_walk(det, settings.dot_radius_band) if settings.dot_radius else None  # once for the scale and the tips
     scale, pixels = conic_scale_for(det, settings, walk)
     bearings, ok = unproject(model.camera, pixels)
     b = np.asarray(bearings)[np.asarray(ok)]
@@ -263,7 +272,8 @@ def conic_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     # does not depend on the fit; a conic pose that disagrees with it beyond max_size_disagreement is
     # not reported (the 24 m scene's first window: a far ring's mis-fitted ellipse, range 1.4x).
     if scale == "plane" and settings.max_size_disagreement > 0:
-        key_range = papers_pose(det, model, dot_radius=settings.dot_radius, walk=walk)["distance_m"]
+        key_range = papers_pose(det, model, dot_radius=settings.dot_radius, walk=walk,
+                                band_dot=settings.dot_radius_band)["distance_m"]
         if abs(float(np.linalg.norm(c)) / key_range - 1.0) > settings.max_size_disagreement:
             return None
     # The body origin sits on the ring axis at the marker's offset along the normal.
@@ -317,6 +327,46 @@ def tip_dot_radius(xy: np.ndarray, side: str, tip_radius_px: float = 0.0) -> flo
     # A band dilated by the dot is at least 2 r thick in every column; scattered pixels (a far,
     # sparse ring) are not a band: r is at most the median half-thickness over the whole span.
     return max(min(r, float(np.median(thick))) - 2.0 * tip_radius_px, 0.0)
+
+
+def band_dot_radius(xy: np.ndarray, quantile: float = 0.1) -> float:
+    """Image radius (px) of the LED dots from the band's thickness across its flattest part.
+
+    The ring's image is its LED curve dilated by the dot (the Minkowski sum of the curve and a disc of
+    radius r): a column crosses each branch of the curve in a run of pixels 2 r / cos(slope) long, where
+    the curve's radius of curvature is much larger than r (at the minor axis's ends, A^2 / B), and the
+    two branches of a ring seen nearly edge-on merge into one longer run. The shortest runs, where a
+    branch is flat and shows alone (the hole open, or the airframe hiding the other branch behind the
+    centre), are 2 r: r is half the ``quantile`` of each column's shortest run (pixels counted, so a
+    run of n pixels covers 2 r = n on average), over the columns at least the median half-thickness
+    inside either extreme pixel (the dot's own cap at the tips, whose chords are shorter, is left
+    out). 0 where no such column is left. A low quantile: where the branches merge in most columns
+    (B < r, no airframe between them, the runs 2 (r + B sqrt(1 - x^2 / A^2)) long) it errs high, as
+    the 25 % quantile did in 3 of the shallow 24 m windows (2.75-3 px against ~1.9).
+
+    Unlike the tip walk (:func:`tip_dot_radius`), it reads no single column: a far ring's tips (20 m,
+    a dot of ~2.2 px on a 20 x 3 px band) leave the walk's crossing at 0-1.9 px in most windows."""
+    col = np.rint(xy[:, 0] - xy[:, 0].min()).astype(np.int64)
+    row = np.rint(xy[:, 1]).astype(np.int64)
+    order = np.lexsort((row, col))
+    col, row = col[order], row[order]
+    # Runs: a new run starts at each column change or gap in the row.
+    start = np.ones(col.size, bool)
+    start[1:] = (col[1:] != col[:-1]) | (row[1:] != row[:-1] + 1)
+    run_id = np.cumsum(start) - 1
+    length = np.bincount(run_id)
+    run_col = col[start]
+    n_col = int(col.max()) + 1
+    shortest = np.full(n_col, np.inf)
+    np.minimum.at(shortest, run_col, length)
+    lo, hi = np.full(n_col, np.inf), np.full(n_col, -np.inf)
+    np.minimum.at(lo, col, row)
+    np.maximum.at(hi, col, row)
+    thick = np.where(np.isfinite(lo), 0.5 * (hi - lo + 1.0), 0.0)
+    cap = int(np.ceil(np.median(thick)))
+    inner = shortest[cap:n_col - cap]
+    inner = inner[np.isfinite(inner)]
+    return 0.5 * float(np.quantile(inner, quantile)) if inner.size else 0.0
 
 
 def tip_radius(det) -> float:
@@ -374,7 +424,7 @@ def band_key_points(det, midline_angles: int) -> KeyPoints | None:
 
 
 def papers_key_points(det, dot_radius: bool = True, walk: tuple[float, float, float] | None = None,
-                      band_angles: int | None = None) -> tuple[KeyPoints, bool]:
+                      band_angles: int | None = None, band_dot: bool = False) -> tuple[KeyPoints, bool]:
     """X_L, Y_L, X_R, Y_R, Y_T, Y_B of eq. (1)-(14) in OpenCV pixels for one detection, and whether
     L, R are the major axis's terminals (``papers_ring_pose``'s ``major_axis``).
 
@@ -385,7 +435,7 @@ def papers_key_points(det, dot_radius: bool = True, walk: tuple[float, float, fl
     instead (``band_key_points``, ``band_angles`` sectors): the same per-window choice as the conic's
     ``conic_scale: auto``."""
     if dot_radius:
-        walk = tip_walk(det) if walk is None else walk
+        walk = tip_walk(det, band_dot) if walk is None else walk
         if band_angles is not None and not walk_supported(det, walk):
             kp = band_key_points(det, band_angles)
             if kp is not None:
@@ -396,8 +446,8 @@ def papers_key_points(det, dot_radius: bool = True, walk: tuple[float, float, fl
 
 
 def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True,
-                walk: tuple[float, float, float] | None = None, band_angles: int | None = None
-                ) -> dict[str, float]:
+                walk: tuple[float, float, float] | None = None, band_angles: int | None = None,
+                band_dot: bool = False) -> dict[str, float]:
     """ring-marker-localization-and-attitude.txt eq. (1)-(15) (``evproc.kernels.ring_papers``).
 
     Key points by :func:`papers_key_points` (``band_angles``: where the tip walk fails, the major-axis
@@ -405,7 +455,8 @@ def papers_pose(det, model, dot_radius: bool = True, bearing: bool = True,
     frame as (x, -y, z); roll/pitch are the papers' eq. (9) and (14).
     """
     fov_h, fov_v = field_of_view(model.camera)
-    kp, major_axis = papers_key_points(det, dot_radius=dot_radius, walk=walk, band_angles=band_angles)
+    kp, major_axis = papers_key_points(det, dot_radius=dot_radius, walk=walk, band_angles=band_angles,
+                                       band_dot=band_dot)
     u_left, u_right = kp.u_left, kp.u_right
     out = papers_ring_pose(kp, width_px=model.camera.width, height_px=model.camera.height, hfov_rad=fov_h,
                            vfov_rad=fov_v, diameter_m=model.diameter_m, major_axis=major_axis)
@@ -431,4 +482,5 @@ def ring_pose(det, settings: RingSettings, model) -> dict[str, float] | None:
     if settings.method == "conic":
         return conic_pose(det, settings, model)
     return papers_pose(det, model, dot_radius=settings.dot_radius, bearing=settings.papers_bearing,
-                       band_angles=settings.midline_angles if settings.papers_key_points == "auto" else None)
+                       band_angles=settings.midline_angles if settings.papers_key_points == "auto" else None,
+                       band_dot=settings.dot_radius_band)
