@@ -45,10 +45,13 @@ class RingSettings:
     """Highest blink rate passed, Hz."""
     frame_runs: bool = False
     """Band-pass count n: the runs of consecutive binary frames with events (the times the pixel
-    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames. A bright ring's edge
-    lasts 2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted twice, a far
-    ring's pixels measure 60-90 Hz, out of the band. Off by default: with it a near ring's band takes
-    in pixels whose stray events split its component's bursts (bench/RESULTS.md, 2026-12-18)."""
+    changed, ring-marker-localization.txt Sec. IV-A) instead of the frames. A bright ring's edge lasts
+    2.5-4 ms and straddles a 4 ms frame boundary in about half the edges; counted twice, a far ring's
+    pixels measure 60-90 Hz, out of the band (the steep view at 20-23 m: 43-47 % of windows with a pose
+    by frames, 80-100 % by runs). Hot pixels then pass too; ``ring_candidates.on_ellipse`` keeps them out
+    of the ring's group. Off by default: the fuller band moves the shallow view's 24 m windows that take
+    the band's ellipse (``papers_key_points``/``conic_scale: auto``), median 3.8 -> 5.0 % (bench/RESULTS.md,
+    2026-12-18)."""
     median_px: int = 0
     """Median filter side, px (0 skips; papers: median then dilation, 3). Off by default: it erases the
     1-2 px wide image of a far ring, and the candidates' event-time frequency rejects what it removed."""
@@ -67,6 +70,13 @@ class RingSettings:
     """Papers' method: move the extreme pixels X_L, X_R inwards by the LED dot's image radius measured
     at each end of the band (``ring_pose.tip_dot_radius``) before eq. (1)-(7); the extreme pixels of a
     nearly edge-on ring lie a dot radius beyond its LED circle (range 10-15 % short without it)."""
+    dot_radius_band: bool = False
+    """Both methods, with ``dot_radius``: at each tip the larger of the tip walk's dot radius and the
+    band's (half the shortest pixel runs across it, ``ring_pose.band_dot_radius``), for the tips and
+    for the ``auto`` switches: the far ring's sparse tips leave the walk at 0-1.9 px where the dot is
+    ~2.2 px (steep view, 20 m: range 5-17 % short). Off by default: where both branches of a nearly
+    edge-on ring merge in every column (no airframe hiding one) the band's runs are 2 (r + B) long and
+    it over-corrects (the synthetic rings of tests/pipelines/test_ring_dot_radius.py, test_ring_motion.py)."""
     motion_compensation: bool = True
     """Both methods: key points and conic from the ring's events moved to the window's mid time along its
     image velocity (burst centroids over the window, ``pipelines.ring_motion``), not from the union of its
@@ -120,11 +130,19 @@ class RingSettings:
     """Half-width of the time window that gathers one edge's events of a candidate, us."""
     min_burst_events: int = 3
     """Events of one candidate and polarity within +-burst_us for an event to count (not noise), events."""
+    burst_false_alarm: float = 1e-3
+    """Chance that a candidate's background events (its median events per 2 burst_us, Poisson) reach the
+    burst floor, which is at least ``min_burst_events`` (``ring_candidates.burst_floor``), 1."""
     min_freq_events: int = 4_096
     """Smallest padded length of the candidates' events in the frequency stage, events."""
     max_dot_events: int = 64
     """A component too sparse for a frequency joins a ring candidate (a dot of a far ring) only with at
     most this many events; a larger one that blinks at no steady rate is rejected, events."""
+    min_centre_veto_px: int = 1
+    """A ring whose ellipse centre has at least this many vetoed pixels in its 3 x 3 neighbourhood (a
+    beacon behind the ring) gives no ring, px. 2 lets a ring whose centre pixel alone measures a rate
+    just off its own (41.8 Hz, the steep 10 m scene with ``frame_runs``) give its pose, but by frames a
+    sparse far ring over the beacon (20 m) then gave a wrong one."""
     group_gap_px: float = 16.0
     """Components at the ring frequency whose boxes are this close form one candidate (dots of a far ring), px."""
     max_fit_residual: float = 0.3
