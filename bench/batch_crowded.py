@@ -27,7 +27,7 @@ import numpy as np
 from batch_merged import kept_run, kept_run_parser
 
 from evproc.estimate import solve_flight
-from evproc.pipelines import batch
+from evproc.pipelines import batch, batch_merged
 
 _BINS_PX = (0.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 15.0, np.inf)
 
@@ -106,7 +106,7 @@ def main() -> None:
         m = merged[seen, col] >= 0
         if not m.any():
             continue
-        s_run, sd = batch._merged_share(coherence[seen, col], st.coherence_median_windows)
+        s_run, sd = batch_merged._merged_share(coherence[seen, col], st.coherence_median_windows)
         ref = np.median(coherence[seen[~m], col])
         s_own = 1.0 - np.sqrt(np.clip(coherence[seen, col] / ref, 1e-6, 1.0))
         t = true_share[seen, col][m]
@@ -120,8 +120,8 @@ def main() -> None:
     if args.no_solve or not stolen.any():
         return
     sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us, settings=st)
-    again = batch.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz,
-                                    batch.predicted_images(model.camera, model.led_positions_m, sol), st)
+    again = batch_merged.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz,
+                                           batch_merged.predicted_images(model.camera, model.led_positions_m, sol), st)
     if again is None:
         print("    the second pass pairs none of them")
         return

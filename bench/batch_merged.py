@@ -6,7 +6,7 @@ marker, the camera model) and the LEDs visible in its window (visibility.csv, an
 it). "Truly merged": a blob within 3 px of its LED's image whose LED has a visible neighbour
 within 6 px without a blob of its own; its true share is the centroid's shift along the
 separation over the separation. Prints how many there are, how many the estimator's second pass
-explains as a pair (partner, share from the tone coherence: pipelines/batch.py), the share's error,
+explains as a pair (partner, share from the tone coherence: pipelines/batch_merged.py), the share's error,
 and the blobs it pairs that are not truly merged.
 
 Usage: python bench/batch_merged.py --out DIR [--lens fisheye] [--seed 7] [--range 18] [--duration 5]
@@ -26,7 +26,7 @@ from evproc.cluster.schedule import ScheduleSettings, merge_tables
 from evproc.config import RunConfig
 from evproc.estimate import solve_flight
 from evproc.kernels.camera import project
-from evproc.pipelines import batch
+from evproc.pipelines import batch, batch_merged
 from evproc.pipelines.windows import split_table
 from evproc.run import build_task
 
@@ -90,8 +90,8 @@ def main() -> None:
     name, model, st, step_us, poses, blobs, prob, true_uv, vis = (
         run.name, run.model, run.st, run.step_us, run.poses, run.blobs, run.prob, run.true_uv, run.vis)
     sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us, settings=st)
-    pred = batch.predicted_images(model.camera, model.led_positions_m, sol)
-    again = batch.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, pred, st)
+    pred = batch_merged.predicted_images(model.camera, model.led_positions_m, sol)
+    again = batch_merged.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, pred, st)
     n, n_led = prob.mask.shape
     truth = np.full((n, n_led), -1)
     share = np.full((n, n_led), np.nan)

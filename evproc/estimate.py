@@ -16,7 +16,7 @@ from evproc.cluster.schedule import ScheduleSettings
 from evproc.cluster.segments import map_items
 from evproc.kernels.batch_pose import State
 from evproc.kernels.camera import Camera
-from evproc.pipelines import batch
+from evproc.pipelines import batch, batch_merged
 from evproc.pipelines.settings import PoseSettings
 
 
@@ -71,8 +71,9 @@ def estimate_batch(poses: dict[str, np.ndarray], blobs: dict[str, np.ndarray], *
     sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us,
                           settings=settings, schedule=schedule)
     if settings.merged_blobs:
-        predicted = batch.predicted_images(model.camera, model.led_positions_m, sol)
-        again = batch.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, predicted, settings)
+        predicted = batch_merged.predicted_images(model.camera, model.led_positions_m, sol)
+        again = batch_merged.with_merged_blobs(prob, poses, blobs, model.led_ids, model.led_freqs_hz, predicted,
+                                               settings)
         if again is not None:  # blobs of two LEDs found: solve again with them explained
             prob = again
             sol, _ = solve_flight(prob, camera=model.camera, points_m=model.led_positions_m, step_us=step_us,

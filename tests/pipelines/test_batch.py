@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from evproc.cluster.schedule import ScheduleSettings
 from evproc.estimate import estimate_batch, solve_flight
 from evproc.kernels.camera import Camera
-from evproc.pipelines import batch
+from evproc.pipelines import batch, batch_merged
 from evproc.pipelines.constellation import ConstellationModel
 from evproc.pipelines.temporal import FLAG_PREDICTED, FLAG_PRIOR_DOMINATED
 from evproc.pipelines.windows import POSE_COLUMNS
@@ -231,8 +231,8 @@ def test_a_blob_of_two_merged_leds_is_explained_as_both(rng):
         err[key] = np.median(np.linalg.norm(est - t[108:120], axis=1))
     prob = batch.build_problem(rows, blobs, model.led_ids, model.led_freqs_hz, SETTINGS)
     sol, _ = solve_flight(prob, camera=model.camera, points_m=LEDS, step_us=STEP_US, settings=SETTINGS)
-    again = batch.with_merged_blobs(prob, rows, blobs, model.led_ids, model.led_freqs_hz,
-                                    batch.predicted_images(model.camera, LEDS, sol), SETTINGS)
+    again = batch_merged.with_merged_blobs(prob, rows, blobs, model.led_ids, model.led_freqs_hz,
+                                           batch_merged.predicted_images(model.camera, LEDS, sol), SETTINGS)
     assert np.all(again.partner[108:120, 2] == 3)
     np.testing.assert_allclose(again.share[108:120, 2], share, atol=0.03)
     assert np.all(again.partner[:100] == np.arange(4))  # blobs seen apart stay single
@@ -249,8 +249,8 @@ def test_the_share_reference_leaves_out_the_leds_own_merged_blobs(rng):
     run = np.zeros(m, bool)
     run[120:200] = True
     coherence[run] *= (1 - 0.25) ** 2
-    old, _, _ = batch._merged_share(coherence, 100)
-    new, _, _ = batch._merged_share(coherence, 100, exclude=run)
+    old, _, _ = batch_merged._merged_share(coherence, 100)
+    new, _, _ = batch_merged._merged_share(coherence, 100, exclude=run)
     assert np.median(old[run]) < 0.25 - 0.015
     np.testing.assert_allclose(np.median(new[run]), 0.25, atol=0.007)
 
@@ -265,7 +265,7 @@ def test_the_shares_of_a_merged_run_carry_their_ar1_correlation(rng):
     f_exact = np.sum(phi ** np.abs(i[:, None] - i[None, :])) / m
     run = np.zeros(50, bool)
     run[10:10 + m] = True
-    f = batch._ar1_run_factor(run, phi)
+    f = batch_merged._ar1_run_factor(run, phi)
     np.testing.assert_allclose(f[run], f_exact, rtol=1e-12)
     np.testing.assert_array_equal(f[~run], 1.0)
     n = 4000
@@ -276,7 +276,7 @@ def test_the_shares_of_a_merged_run_carry_their_ar1_correlation(rng):
     coherence = 0.6 * (1 + d)
     ex = np.zeros(n, bool)
     ex[2000:2000 + m] = True
-    _, sd, sd_solve = batch._merged_share(coherence, 100, exclude=ex)
+    _, sd, sd_solve = batch_merged._merged_share(coherence, 100, exclude=ex)
     np.testing.assert_allclose(np.median(sd_solve[ex] / sd[ex]), np.sqrt(f_exact), rtol=0.1)
     np.testing.assert_array_equal(sd_solve[~ex], sd[~ex])
 
@@ -289,8 +289,8 @@ def test_a_neighbour_whose_identity_sits_on_its_reflection_is_taken_as_merged():
     uv = np.array([[[100.75, 100.0], [103.0, 205.0]]])
     area, mask = np.array([[30.0, 12.0]]), np.ones((1, 2), bool)
     share, foreign = np.array([[0.25, 0.0]]), np.array([[True, False]])
-    partner, sep = batch._merged_neighbours(uv, area, mask, pred, share, foreign, off_image_free=True)
+    partner, sep = batch_merged._merged_neighbours(uv, area, mask, pred, share, foreign, off_image_free=True)
     np.testing.assert_array_equal(partner, [[1, 1]])
     np.testing.assert_allclose(sep[0, 0], [3.0, 0.0])
-    partner, _ = batch._merged_neighbours(uv, area, mask, pred, share, foreign)
+    partner, _ = batch_merged._merged_neighbours(uv, area, mask, pred, share, foreign)
     np.testing.assert_array_equal(partner, [[0, 1]])
