@@ -25,6 +25,7 @@ from evproc.kernels._static import bucket_size
 from evproc.kernels.camera import unproject
 from evproc.kernels.ring_conic import circle_pose_from_conic, conic_from_matrix, conic_matrix, fit_ellipse
 from evproc.kernels.ring_papers import KeyPoints, key_points_from_conic, papers_ring_pose
+from evproc.pipelines.ring_dot import band_dot_radius, tip_dot_radius
 from evproc.pipelines.settings import RingSettings
 
 
@@ -293,80 +294,6 @@ def field_of_view(camera) -> tuple[float, float]:
     edges = np.array([[-0.5, cy], [w - 0.5, cy], [cx, -0.5], [cx, h - 0.5]])
     b = np.asarray(unproject(camera, edges)[0])
     return (float(np.arccos(np.clip(b[0] @ b[1], -1, 1))), float(np.arccos(np.clip(b[2] @ b[3], -1, 1))))
-
-
-def tip_dot_radius(xy: np.ndarray, side: str, tip_radius_px: float = 0.0) -> float:
-    """Image radius (px) of the LED dot that makes the ring's extreme pixel on ``side`` (left/right).
-
-    A bright dot fires pixels out to a radius r beyond its centre, so the extreme pixel lies r
-    outside the ring's centre line. r is read from the band's own profile at that end: walking
-    inwards column by column from the extreme pixel's outer edge, a disc's half-thickness across
-    the column, sqrt(s (2 r - s)) at distance s, exceeds s until s = r, its centre. r is where the
-    distance s first reaches the largest half-thickness seen so far (the running maximum bridges
-    columns a sparse dot left empty), interpolated between columns. A thin ellipse tip without
-    dots gives r ~ 0 (its half-thickness b sqrt(2 s / a) meets s at 2 b^2 / a). Columns are
-    counted from the extreme pixel's centre plus half a pixel (its outer edge).
-
-    Past s = r the half-thickness of a dot-dilated curve whose own tip has radius of curvature rho
-    (``tip_radius_px``) grows as r + sqrt(2 rho (s - r)), which meets s at s = r + 2 rho, not at r:
-    a ring seen less edge-on (rho = B^2 / A of 1-2 px from 6 m on) would be corrected by up to 2 rho
-    too much per end, so 2 rho is taken off the crossing.
-    """
-    x = xy[:, 0] if side == "left" else -xy[:, 0]
-    col = np.rint(x - x.min()).astype(np.int64)
-    n_col = int(col.max()) + 1
-    lo, hi = np.full(n_col, np.inf), np.full(n_col, -np.inf)
-    np.minimum.at(lo, col, xy[:, 1])
-    np.maximum.at(hi, col, xy[:, 1])
-    thick = np.where(np.isfinite(lo), 0.5 * (hi - lo + 1.0), 0.0)
-    half = np.maximum.accumulate(thick)
-    s = np.arange(n_col) + 0.5
-    d = half - s
-    k = int(np.argmax(d < 0)) if np.any(d < 0) else n_col - 1
-    r = float(s[k]) if d[k] >= 0 else float(s[k - 1] + (s[k] - s[k - 1]) * d[k - 1] / (d[k - 1] - d[k]))
-    # A band dilated by the dot is at least 2 r thick in every column; scattered pixels (a far,
-    # sparse ring) are not a band: r is at most the median half-thickness over the whole span.
-    return max(min(r, float(np.median(thick))) - 2.0 * tip_radius_px, 0.0)
-
-
-def band_dot_radius(xy: np.ndarray, quantile: float = 0.1) -> float:
-    """Image radius (px) of the LED dots from the band's thickness across its flattest part.
-
-    The ring's image is its LED curve dilated by the dot (the Minkowski sum of the curve and a disc of
-    radius r): a column crosses each branch of the curve in a run of pixels 2 r / cos(slope) long, where
-    the curve's radius of curvature is much larger than r (at the minor axis's ends, A^2 / B), and the
-    two branches of a ring seen nearly edge-on merge into one longer run. The shortest runs, where a
-    branch is flat and shows alone (the hole open, or the airframe hiding the other branch behind the
-    centre), are 2 r: r is half the ``quantile`` of each column's shortest run (pixels counted, so a
-    run of n pixels covers 2 r = n on average), over the columns at least the median half-thickness
-    inside either extreme pixel (the dot's own cap at the tips, whose chords are shorter, is left
-    out). 0 where no such column is left. A low quantile: where the branches merge in most columns
-    (B < r, no airframe between them, the runs 2 (r + B sqrt(1 - x^2 / A^2)) long) it errs high, as
-    the 25 % quantile did in 3 of the shallow 24 m windows (2.75-3 px against ~1.9).
-
-    Unlike the tip walk (:func:`tip_dot_radius`), it reads no single column: a far ring's tips (20 m,
-    a dot of ~2.2 px on a 20 x 3 px band) leave the walk's crossing at 0-1.9 px in most windows."""
-    col = np.rint(xy[:, 0] - xy[:, 0].min()).astype(np.int64)
-    row = np.rint(xy[:, 1]).astype(np.int64)
-    order = np.lexsort((row, col))
-    col, row = col[order], row[order]
-    # Runs: a new run starts at each column change or gap in the row.
-    start = np.ones(col.size, bool)
-    start[1:] = (col[1:] != col[:-1]) | (row[1:] != row[:-1] + 1)
-    run_id = np.cumsum(start) - 1
-    length = np.bincount(run_id)
-    run_col = col[start]
-    n_col = int(col.max()) + 1
-    shortest = np.full(n_col, np.inf)
-    np.minimum.at(shortest, run_col, length)
-    lo, hi = np.full(n_col, np.inf), np.full(n_col, -np.inf)
-    np.minimum.at(lo, col, row)
-    np.maximum.at(hi, col, row)
-    thick = np.where(np.isfinite(lo), 0.5 * (hi - lo + 1.0), 0.0)
-    cap = int(np.ceil(np.median(thick)))
-    inner = shortest[cap:n_col - cap]
-    inner = inner[np.isfinite(inner)]
-    return 0.5 * float(np.quantile(inner, quantile)) if inner.size else 0.0
 
 
 def tip_radius(det) -> float:

@@ -70,13 +70,12 @@ class RingSettings:
     """Papers' method: move the extreme pixels X_L, X_R inwards by the LED dot's image radius measured
     at each end of the band (``ring_pose.tip_dot_radius``) before eq. (1)-(7); the extreme pixels of a
     nearly edge-on ring lie a dot radius beyond its LED circle (range 10-15 % short without it)."""
-    dot_radius_band: bool = False
+    dot_radius_band: bool = True
     """Both methods, with ``dot_radius``: at each tip the larger of the tip walk's dot radius and the
-    band's (half the shortest pixel runs across it, ``ring_pose.band_dot_radius``), for the tips and
-    for the ``auto`` switches: the far ring's sparse tips leave the walk at 0-1.9 px where the dot is
-    ~2.2 px (steep view, 20 m: range 5-17 % short). Off by default: where both branches of a nearly
-    edge-on ring merge in every column (no airframe hiding one) the band's runs are 2 (r + B) long and
-    it over-corrects (the synthetic rings of tests/pipelines/test_ring_dot_radius.py, test_ring_motion.py)."""
+    band's (``ring_dot.band_dot_radius``: the smaller of half the shortest pixel runs across it and its
+    thickness profile less the branches' separation), for the tips and for the ``auto`` switches: the far
+    ring's sparse tips leave the walk at 0-1.9 px where the dot is ~2.2 px (steep view, 20 m: range 5-17 %
+    short without it)."""
     motion_compensation: bool = True
     """Both methods: key points and conic from the ring's events moved to the window's mid time along its
     image velocity (burst centroids over the window, ``pipelines.ring_motion``), not from the union of its

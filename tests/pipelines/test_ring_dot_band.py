@@ -85,4 +85,17 @@ def test_the_bands_dot_radius_keeps_the_tips_for_the_auto_switch():
     det, _ = _window("seed3_w13")
     assert not walk_supported(det, tip_walk(det, band=False))
     assert walk_supported(det, tip_walk(det, band=True))
-    assert not RingSettings().dot_radius_band  # opt-in (settings.py)
+    assert RingSettings().dot_radius_band  # on by default (settings.py)
+
+
+@pytest.mark.parametrize("elevation_deg, dot_px, roll_deg", [(3.0, 4.0, 0.0), (4.0, 6.0, 0.0), (3.0, 4.0, 15.0)])
+def test_merged_branches_do_not_inflate_the_bands_dot_radius(elevation_deg, dot_px, roll_deg):
+    # A near ring a few degrees from edge-on with nothing hiding its far branch: the branches merge in
+    # every column, the shortest runs are 2 (r + s) long (the 10 % quantile alone: 5.0, 7.75 and 6.0 px);
+    # with the branches' separation taken off the radius is the dot's (4.3, 6.5, 4.7 px: a run through a
+    # dot's centre holds 2 r + 1 pixels), also with the ring turned in the image.
+    from test_ring_motion import _dotted_band
+
+    xy, _, _ = _dotted_band(np.array([0.3, 0.0, 4.0]), np.radians(elevation_deg), dot_px,
+                            roll_rad=np.radians(roll_deg))
+    assert dot_px - 0.75 <= band_dot_radius(xy) <= dot_px + 0.75

@@ -149,8 +149,10 @@ def test_conic_scale_auto_takes_the_plane_where_the_ring_shows_its_hole():
     det = _det(xy, counts)
     base = RingSettings(prior_normal_cam=(0.0, -np.cos(el), np.sin(el)), max_size_disagreement=0.0)
     assert tip_radius(det) > max(tip_dot_radius(xy, side, tip_radius(det)) for side in ("left", "right"))
-    assert abs(rel(conic_pose(det, replace(base, conic_scale="tips"), model), centre)) > 0.05
+    assert abs(rel(conic_pose(det, replace(base, conic_scale="tips", dot_radius_band=False), model), centre)) > 0.05
     assert abs(rel(conic_pose(det, base, model), centre)) < 0.02
+    # The band's dot radius (its runs where the hole is open are 2 r) restores the tips' scale too.
+    assert abs(rel(conic_pose(det, replace(base, conic_scale="tips", dot_radius_band=True), model), centre)) < 0.02
     # The plane cut uses the band-passed pixels before motion compensation where the detection has them.
     assert conic_scale_for(replace(det, band_pixels_xy=xy[::2]), base)[1].shape[0] == xy[::2].shape[0]
     centre = np.array([0.3, 0.0, 4.0])
@@ -173,7 +175,10 @@ def test_papers_key_points_auto_from_the_band_ellipse_where_the_ring_shows_its_h
     s = RingSettings(method="papers")
     err = lambda row: (np.array([row["x_m"], row["y_m"], row["z_m"]]) - centre) / np.linalg.norm(centre)  # noqa: E731
     assert np.max(np.abs(err(ring_pose(det, s, model)))) < 0.02
-    assert np.max(np.abs(err(ring_pose(det, replace(s, papers_key_points="tips"), model)))) > 0.05
+    walk_only = replace(s, papers_key_points="tips", dot_radius_band=False)
+    assert np.max(np.abs(err(ring_pose(det, walk_only, model)))) > 0.05
+    # The band's dot radius (its runs where the hole is open are 2 r) restores the tips' key points too.
+    assert np.max(np.abs(err(ring_pose(det, replace(walk_only, dot_radius_band=True), model)))) < 0.02
     xy, counts, _ = _dotted_band(np.array([0.3, 0.0, 4.0]), np.radians(3.0), 4.0)
     edge_on = _det(xy, counts)
     assert ring_pose(edge_on, s, model) == ring_pose(edge_on, replace(s, papers_key_points="tips"), model)
