@@ -100,6 +100,21 @@ def refine_pose(R, t, bearings, points, iterations: int) -> tuple[np.ndarray, np
 _refine_jit = jax.jit(_refine, static_argnames=("iterations",))
 
 
+def _hypotheses(camera: Camera, pixels, points, normals, used, min_facing_cos):
+    """Every P3P root of every LED triple of one window over N padded LEDs (``used`` (N,) the real
+    ones) and its scores: (bearings (N, 3), ok_px (N,), R (H, 3, 3), t (H, 3), rms (H,), plausible
+    (H,), facing (H,)), H = 4 C(N, 3); ``plausible`` is :func:`_scores`' visibility test and a valid
+    root of a triple without padding LEDs."""
+    N = points.shape[0]
+    bearings, ok_px = unproject(camera, pixels)
+    triples = np.array(list(combinations(range(N), 3)))
+    R, t, ok = p3p(bearings[triples], points[triples])
+    ok &= jnp.all(used[triples], axis=1)[:, None]  # a triple with a padding LED is no hypothesis
+    R, t, ok = R.reshape(-1, 3, 3), t.reshape(-1, 3), ok.reshape(-1)
+    rms, plausible, facing = _scores(camera, R, t, pixels, points, normals, used, min_facing_cos)
+    return bearings, ok_px, R, t, rms, plausible & ok, facing  # invalid P3P roots are no hypotheses at all
+
+
 @program(static_argnames=("iterations",))
 def _solve(camera: Camera, pixels, points, normals, used, min_facing_cos, max_residual_px, ambiguity_ratio, *,
            iterations: int):
@@ -110,15 +125,9 @@ def _solve(camera: Camera, pixels, points, normals, used, min_facing_cos, max_re
 
     Returns (found () bool, R (3, 3), t (3,), rms_px (), ambiguous () bool, q_xyzw (4,)).
     """
-    N = points.shape[0]
     n = jnp.sum(used)
-    bearings, ok_px = unproject(camera, pixels)
-    triples = np.array(list(combinations(range(N), 3)))
-    R, t, ok = p3p(bearings[triples], points[triples])
-    ok &= jnp.all(used[triples], axis=1)[:, None]  # a triple with a padding LED is no hypothesis
-    R, t, ok = R.reshape(-1, 3, 3), t.reshape(-1, 3), ok.reshape(-1)
-    rms, plausible, facing = _scores(camera, R, t, pixels, points, normals, used, min_facing_cos)
-    plausible &= ok  # invalid P3P roots are no hypotheses at all
+    bearings, ok_px, R, t, rms, plausible, facing = _hypotheses(camera, pixels, points, normals, used,
+                                                                 min_facing_cos)
     # With 3 LEDs every P3P root reprojects exactly: rank by how squarely the LEDs face the camera.
     # With 4+, the extra LEDs decide: rank by residual.
     key = jnp.where(plausible, jnp.where(n == 3, -facing, rms), jnp.inf)
@@ -138,16 +147,9 @@ def _roots(camera: Camera, pixels, points, normals, used, min_facing_cos):
     """Every P3P root of every LED triple of W windows ((W, N, 2) pixels, (W, N) ``used``) that
     passes :func:`_scores`' visibility test (over the used LEDs): (R (W, H, 3, 3), t (W, H, 3),
     plausible (W, H)), H = 4 C(N, 3)."""
-    N = points.shape[0]
-    triples = np.array(list(combinations(range(N), 3)))
-
     def one(px, use):
-        bearings, ok_px = unproject(camera, px)
-        R, t, ok = p3p(bearings[triples], points[triples])
-        ok &= jnp.all(use[triples], axis=1)[:, None]
-        R, t, ok = R.reshape(-1, 3, 3), t.reshape(-1, 3), ok.reshape(-1)
-        _, plausible, _ = _scores(camera, R, t, px, points, normals, use, min_facing_cos)
-        return R, t, plausible & ok & jnp.all(ok_px | ~use)
+        _, ok_px, R, t, _, plausible, _ = _hypotheses(camera, px, points, normals, use, min_facing_cos)
+        return R, t, plausible & jnp.all(ok_px | ~use)
 
     return jax.vmap(one)(pixels, used)
 
