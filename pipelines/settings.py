@@ -68,7 +68,7 @@ class RingSettings:
     """Position from the exact conic (ellipse -> circle pose) or the papers' eq. (1)-(8)."""
     dot_radius: bool = True
     """Papers' method: move the extreme pixels X_L, X_R inwards by the LED dot's image radius measured
-    at each end of the band (``ring_pose.tip_dot_radius``) before eq. (1)-(7); the extreme pixels of a
+    at each end of the band (``ring_dot.tip_dot_radius``) before eq. (1)-(7); the extreme pixels of a
     nearly edge-on ring lie a dot radius beyond its LED circle (range 10-15 % short without it)."""
     dot_radius_band: bool = True
     """Both methods, with ``dot_radius``: at each tip the larger of the tip walk's dot radius and the

@@ -1,4 +1,4 @@
-"""The far ring's dot radius from the band's shortest runs (ring_pose.band_dot_radius), not the tip walk alone."""
+"""The far ring's dot radius from the band's shortest runs (ring_dot.band_dot_radius), not the tip walk alone."""
 
 from __future__ import annotations
 

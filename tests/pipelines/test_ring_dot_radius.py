@@ -1,4 +1,4 @@
-"""The papers' key points corrected for the LED dots' image radius (ring_pose.tip_dot_radius)."""
+"""The papers' key points corrected for the LED dots' image radius (ring_dot.tip_dot_radius)."""
 
 from __future__ import annotations
 
